@@ -1,0 +1,209 @@
+"""What the TIA draws for a state: the frame, and the collisions that the next frame's logic reads.
+
+The picture is a handful of rectangles on a background, so it is computed in closed form with
+broadcast comparisons (no per-pixel loops). The one subtle part is the ball: the kernel changes the
+ball's enable register mid-line, so on the right of the screen a ball column can start or end one row
+early depending on branch timing in the same kernel pass (``ball_rows``). Collisions are computed
+from the same geometry, so game logic never needs a rendered image.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpong.state import EnvState
+
+HEIGHT, WIDTH = 210, 160
+
+# Colour roles of the picture, in the order of the palettes below.
+BG, WHITE, ENEMY, PLAYER, BLACK = range(5)
+
+# ALE NTSC palette entries (index: RGB, grayscale) of the colours Pong uses. The normal colours are
+# palette indices 0x22, 0x0E, 0x38, 0xC8; attract colours add nibble-swap(RAM[10]) = 0xC3 to each
+# (bit 0 ignored): 0xE4, 0xD2, 0xFA, 0x8A. Black is the HMOVE blank.
+PALETTE_RGB = np.array(
+    [[144, 72, 17], [236, 236, 236], [213, 130, 74], [92, 186, 92], [0, 0, 0]], dtype=np.uint8
+)
+ATTRACT_PALETTE_RGB = np.array(
+    [[109, 118, 43], [53, 95, 24], [210, 182, 86], [101, 111, 228], [0, 0, 0]], dtype=np.uint8
+)
+# ALE's getScreenGrayscale values (the odd palette entries) of the same colours.
+PALETTE_GRAY = np.array([87, 236, 148, 147, 0], dtype=np.uint8)
+ATTRACT_PALETTE_GRAY = np.array([107, 74, 179, 121, 0], dtype=np.uint8)
+
+TOP_WALL = (24, 33)  # inclusive rows
+BOTTOM_WALL = (194, 209)
+PLAYFIELD = (34, 193)  # rows between the walls; paddles are visible only here
+ENEMY_COLS = (16, 19)
+PLAYER_COLS = (140, 143)
+PADDLE_HEIGHT = 16
+SCORE_ROWS = (1, 20)
+# Left column of each score digit: enemy tens, enemy ones, player tens, player ones.
+DIGIT_COLS = (20, 36, 100, 116)
+STALE_BALL = ((45, 48), (2, 3))  # rows, cols of the power-on ball in the reset observation
+
+
+def _load_glyphs() -> np.ndarray:
+    with resources.files("jaxpong.data").joinpath("glyphs_5x3.npy").open("rb") as f:
+        return np.load(f)
+
+
+def _digit_bitmaps() -> np.ndarray:
+    """(11, 20, 12) bool: digits 0-9 as 3x5 cells of 4x4 pixels, and index 10 = blank."""
+    cells = _load_glyphs().astype(bool)  # (10, 5, 3)
+    pixels = cells.repeat(4, axis=1).repeat(4, axis=2)
+    return np.concatenate([pixels, np.zeros((1, 20, 12), bool)])
+
+
+_DIGITS = _digit_bitmaps()
+_COLS = np.arange(WIDTH)
+# For each screen column: which digit slot covers it (4 = none) and the column inside the glyph.
+_SLOT_OF_COL = np.full(WIDTH, 4, np.int32)
+_LOCAL_COL = np.zeros(WIDTH, np.int32)
+for _slot, _c0 in enumerate(DIGIT_COLS):
+    _SLOT_OF_COL[_c0 : _c0 + 12] = _slot
+    _LOCAL_COL[_c0 : _c0 + 12] = np.arange(12)
+
+
+def player_top_row(player_y):
+    """Top row of the player's paddle: GRP1 is written once per two-line kernel pass."""
+    return (player_y - 13) & ~1
+
+
+def enemy_top_row(enemy_y):
+    return enemy_y - 15
+
+
+def ball_rows(state: EnvState):
+    """Columns and inclusive row spans of the ball's two pixel columns in the drawn frame.
+
+    Returns ``(cols, tops, bottoms, visible)`` with ``cols``, ``tops``, ``bottoms`` of shape (2,).
+    The kernel's two-line pass X0 = 38, 40, ... draws rows X0-15 and X0-14; the ball enable changes
+    mid-line at a write column that depends on the cycles spent in the same pass (player paddle
+    drawn or not, enemy paddle on the next pass, pot still charging), so columns left of it show the
+    previous row's state. With y odd the ENABL write decides (VDELBL off), with y even the GRP1 write
+    (VDELBL on). Columns below 127 always get rows y-14 .. y-11.
+    """
+    y = state.ball_y
+
+    def cycles(x0):
+        p = jnp.where(((x0 - state.player_y) & 255) < 16, 3, 4)
+        q = jnp.where(((x0 + 2 - state.enemy_y) & 255) < 16, 3, 4)
+        a = jnp.where(x0 <= state.pot_reading, 5, 3)
+        return p, q, a
+
+    def write_enable(x0):
+        p, q, a = cycles(x0)
+        return 100 + 3 * (p + q + a)
+
+    def write_grp1(x0):
+        p, _, a = cycles(x0)
+        return 131 + 3 * (p + a)
+
+    odd = (y & 1) == 1
+    w_first = jnp.where(odd, write_enable(y - 1), write_grp1(y))
+    w_last = jnp.where(odd, write_enable(y + 3), write_grp1(y + 4))
+    c0 = (state.ball_x - 49) % WIDTH
+    cols = jnp.stack([c0, (c0 + 1) % WIDTH])
+    tops = y - 15 + (cols < w_first)
+    bottoms = y - 12 + (cols < w_last)
+    visible = y != 0
+    return cols, tops, bottoms, visible
+
+
+def _spans_overlap(lo1, hi1, lo2, hi2):
+    return (lo1 <= hi2) & (lo2 <= hi1)
+
+
+def collisions(state: EnvState):
+    """TIA collision latches of the frame drawn for ``state``: (ball-wall, ball-enemy, ball-player).
+
+    Collisions ignore drawing priority, so parts of paddles hidden by the walls still collide.
+    """
+    cols, tops, bottoms, visible = ball_rows(state)
+    wall = _spans_overlap(tops, bottoms, TOP_WALL[0], TOP_WALL[1]) | _spans_overlap(
+        tops, bottoms, BOTTOM_WALL[0], BOTTOM_WALL[1]
+    )
+    e_top = enemy_top_row(state.enemy_y)
+    enemy = (
+        (cols >= ENEMY_COLS[0])
+        & (cols <= ENEMY_COLS[1])
+        & _spans_overlap(tops, bottoms, e_top, e_top + PADDLE_HEIGHT - 1)
+    )
+    p_top = player_top_row(state.player_y)
+    player = (
+        (cols >= PLAYER_COLS[0])
+        & (cols <= PLAYER_COLS[1])
+        & _spans_overlap(tops, bottoms, p_top, p_top + PADDLE_HEIGHT - 1)
+    )
+    return visible & wall.any(), visible & enemy.any(), visible & player.any()
+
+
+def _score_digits(score):
+    """(tens, ones) glyph indices; a leading zero is blank (index 10)."""
+    return jnp.where(score >= 10, score // 10, 10), score % 10
+
+
+def colour_roles(state: EnvState):
+    """uint8[210, 160] of colour roles (BG, WHITE, ENEMY, PLAYER, BLACK) for the drawn frame."""
+    rows = jnp.arange(HEIGHT)[:, None]
+    cols = jnp.arange(WIDTH)[None, :]
+
+    def in_rows(lo, hi):
+        return (rows >= lo) & (rows <= hi)
+
+    def in_cols(lo, hi):
+        return (cols >= lo) & (cols <= hi)
+
+    role = jnp.where(
+        in_rows(*TOP_WALL) | in_rows(*BOTTOM_WALL), jnp.uint8(WHITE), jnp.uint8(BG)
+    )
+    in_field = in_rows(*PLAYFIELD)
+    e_top = enemy_top_row(state.enemy_y)
+    enemy = in_field & in_rows(e_top, e_top + PADDLE_HEIGHT - 1) & in_cols(*ENEMY_COLS)
+    p_top = player_top_row(state.player_y)
+    player = in_field & in_rows(p_top, p_top + PADDLE_HEIGHT - 1) & in_cols(*PLAYER_COLS)
+    role = jnp.where(enemy, jnp.uint8(ENEMY), role)
+    role = jnp.where(player, jnp.uint8(PLAYER), role)
+
+    # Ball: playfield and ball have priority over the paddles, and share the wall's colour.
+    bcols, tops, bottoms, visible = ball_rows(state)
+    ball = jnp.zeros((HEIGHT, WIDTH), bool)
+    for k in range(2):
+        ball = ball | ((cols == bcols[k]) & (rows >= tops[k]) & (rows <= bottoms[k]))
+    stale = in_rows(*STALE_BALL[0]) & in_cols(*STALE_BALL[1])
+    ball = jnp.where(state.stale_ball, stale, ball & visible)
+    role = jnp.where(ball, jnp.uint8(WHITE), role)
+
+    # Score digits (rows 1-20): the scores computed in the previous frame's overscan.
+    et, eo = _score_digits(state.shown_score_enemy)
+    pt, po = _score_digits(state.shown_score_player)
+    slot_digit = jnp.stack([et, eo, pt, po, jnp.int32(10)])
+    digit_of_col = slot_digit[_SLOT_OF_COL]  # (160,)
+    lit = jnp.asarray(_DIGITS)[digit_of_col[None, :], jnp.arange(20)[:, None], _LOCAL_COL[None, :]]
+    score_colour = jnp.where(jnp.asarray(_SLOT_OF_COL) < 2, jnp.uint8(ENEMY), jnp.uint8(PLAYER))
+    score_role = jnp.where(lit, score_colour[None, :], jnp.uint8(BG))
+    role = role.at[SCORE_ROWS[0] : SCORE_ROWS[1] + 1].set(score_role)
+
+    # Row 0, columns 0-7: the HMOVE blank.
+    role = jnp.where((rows == 0) & (cols < 8), jnp.uint8(BLACK), role)
+    return role
+
+
+def render(state: EnvState):
+    """uint8[210, 160, 3]: the RGB frame ALE's ``getScreenRGB()`` shows for ``state``."""
+    palette = jnp.where(
+        state.attract_colours, jnp.asarray(ATTRACT_PALETTE_RGB), jnp.asarray(PALETTE_RGB)
+    )
+    return palette[colour_roles(state)]
+
+
+def render_grayscale(state: EnvState):
+    """uint8[210, 160]: ALE's ``getScreenGrayscale()`` for ``state``, drawn without an RGB detour."""
+    palette = jnp.where(
+        state.attract_colours, jnp.asarray(ATTRACT_PALETTE_GRAY), jnp.asarray(PALETTE_GRAY)
+    )
+    return palette[colour_roles(state)]
