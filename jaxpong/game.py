@@ -1,6 +1,7 @@
 """One emulator frame of Pong's game logic, in the order the ROM runs it.
 
-ALE's frame t: the action moves the paddle resistance; the vertical blank runs the serve countdown,
+ALE's frame t: the action moves the paddle resistance; the vertical blank checks the game timer,
+then (while a game is in progress) runs the serve countdown,
 the goal check, the wall bounce or else the paddle hits (both from the collision latches of frame
 t-1's picture), the ball move, the player paddle copy and the enemy AI; the kernel then draws the
 frame (reading the potentiometer and latching new collisions); the overscan smooths the paddle
@@ -46,6 +47,10 @@ def _byte(v):
     return v & 255
 
 
+def nibble_swap(v):
+    return ((v & 15) << 4) | ((v >> 4) & 15)
+
+
 def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
     """Advance one emulator frame. Returns the new state and the frame's events.
 
@@ -65,9 +70,25 @@ def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
     x, y, dx, dy = state.ball_x, state.ball_y, state.ball_dx, state.ball_dy
     enemy_target = state.enemy_target
 
+    # Game timer: play runs while a game is on, the timer has not run out and nobody has won. When
+    # the timer runs out the game ends without a winner: attract mode, enemy score shown as 1 (the
+    # game number), ball hidden from the next frame on. Only play clears the attract timer.
+    timed_out = state.game_on & (state.timer_hi == 0)
+    in_attract = ~state.game_on
+    play = (
+        state.game_on
+        & ~timed_out
+        & (state.score_enemy <= WINNING_SCORE - 1)
+        & (state.score_player <= WINNING_SCORE - 1)
+    )
+    game_on = state.game_on & ~timed_out
+    attract_timer = jnp.where(play, 0, state.attract_timer)
+    y = jnp.where(in_attract, 0, y)
+    score_enemy = jnp.where(timed_out | in_attract, 1, state.score_enemy)
+
     # (a) Serve countdown: the ball is hidden until it runs out, then served from the centre toward
     # whoever lost the last point (toward the enemy at game start), keeping the vertical direction.
-    counting = state.serve_timer > 0
+    counting = play & (state.serve_timer > 0)
     serve_timer = state.serve_timer - counting.astype(jnp.int32)
     serving = counting & (serve_timer == 0)
     hidden = counting & (serve_timer > 0)
@@ -76,7 +97,7 @@ def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
     enemy_target = jnp.where(serving, 128, enemy_target)
     dy = jnp.where(serving, jnp.where(dy >= 0, 1, -1), dy)
     dx = jnp.where(serving, jnp.where(state.last_hitter & 1, 1, -1), dx)
-    live = ~hidden
+    live = play & ~hidden
 
     # (b) Goal check, before any movement: the ball freezes where it is in the scoring frame.
     v = _byte(x - 1)
@@ -86,7 +107,7 @@ def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
     player_scores = goal & ~enemy_side
     enemy_scores = goal & enemy_side
     score_player = state.score_player + player_scores.astype(jnp.int32)
-    score_enemy = state.score_enemy + enemy_scores.astype(jnp.int32)
+    score_enemy = score_enemy + enemy_scores.astype(jnp.int32)
     serve_timer = jnp.where(goal, SERVE_DELAY_AFTER_POINT, serve_timer)
     last_hitter = jnp.where(goal, player_scores.astype(jnp.int32), state.last_hitter)
     moving = live & ~goal
@@ -110,6 +131,7 @@ def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
     dy = jnp.where(hit_player | hit_enemy, (-offset) >> 1, dy)
     dx = jnp.where(hit_player & (dx < 0), -dx, dx)
     dx = jnp.where(hit_enemy & (dx > 0), -dx, dx)
+    last_hitter = jnp.where(hit_player, 1, jnp.where(hit_enemy, 0, last_hitter))
     # FIRE held in the frame whose picture shows the hit speeds the ball up (|dx| <= 4).
     speed_up = hit_player & state.fire_latch
     dx = jnp.where(speed_up, jnp.sign(dx) * jnp.minimum(jnp.abs(dx) + 1, 4), dx)
@@ -143,20 +165,25 @@ def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
         resistance=resistance,
         shown_score_enemy=state.score_enemy,
         shown_score_player=state.score_player,
-        attract_colours=state.attract_timer != 0,
+        game_on=game_on,
+        # Colours were computed in the last overscan, before its wrap ticked the attract timer.
+        colour_offset=nibble_swap(_byte(state.attract_timer - (state.frame_counter == 0))),
         stale_ball=jnp.asarray(False),
     )
     hit_wall_now, hit_enemy_now, hit_player_now = render.collisions(drawn)
 
-    # Overscan and VSYNC.
+    # Overscan and VSYNC: the 16-bit frame counter ticks; its wrap also ticks the attract timer.
+    frame_counter = _byte(state.frame_counter + 1)
+    wrapped = frame_counter == 0
     new_state = drawn.replace(
         pot_smoothed=jnp.where(player_frame, (state.pot_smoothed + reading) >> 1, state.pot_smoothed),
         score_enemy=score_enemy,
         score_player=score_player,
         serve_timer=serve_timer,
-        frame_counter=_byte(state.frame_counter + 1),
+        frame_counter=frame_counter,
+        timer_hi=_byte(state.timer_hi + wrapped),
         last_hitter=last_hitter,
-        attract_timer=jnp.zeros_like(state.attract_timer),
+        attract_timer=_byte(attract_timer + wrapped),
         fire_latch=fire,
         ball_hit_wall=hit_wall_now,
         ball_hit_enemy=hit_enemy_now,
@@ -165,7 +192,8 @@ def step_frame(state: EnvState, action) -> tuple[EnvState, dict]:
         game_over=(score_enemy >= WINNING_SCORE) | (score_player >= WINNING_SCORE),
     )
     events = {
-        "reward": player_scores.astype(jnp.int32) - enemy_scores.astype(jnp.int32),
+        # ALE's reward: the change of (player score - enemy score), whatever changed it.
+        "reward": (score_player - score_enemy) - (state.score_player - state.score_enemy),
         "player_hit": hit_player,
         "enemy_hit": hit_enemy,
         "wall_bounce": bounce,

@@ -21,18 +21,19 @@ HEIGHT, WIDTH = 210, 160
 # Colour roles of the picture, in the order of the palettes below.
 BG, WHITE, ENEMY, PLAYER, BLACK = range(5)
 
-# ALE NTSC palette entries (index: RGB, grayscale) of the colours Pong uses. The normal colours are
-# palette indices 0x22, 0x0E, 0x38, 0xC8; attract colours add nibble-swap(RAM[10]) = 0xC3 to each
-# (bit 0 ignored): 0xE4, 0xD2, 0xFA, 0x8A. Black is the HMOVE blank.
-PALETTE_RGB = np.array(
-    [[144, 72, 17], [236, 236, 236], [213, 130, 74], [92, 186, 92], [0, 0, 0]], dtype=np.uint8
-)
-ATTRACT_PALETTE_RGB = np.array(
-    [[109, 118, 43], [53, 95, 24], [210, 182, 86], [101, 111, 228], [0, 0, 0]], dtype=np.uint8
-)
-# ALE's getScreenGrayscale values (the odd palette entries) of the same colours.
-PALETTE_GRAY = np.array([87, 236, 148, 147, 0], dtype=np.uint8)
-ATTRACT_PALETTE_GRAY = np.array([107, 74, 179, 121, 0], dtype=np.uint8)
+# Palette index of each colour role before the colour offset (TIA colours ignore bit 0). White's
+# base is 0x0F so that the attract offset 0xC3 lands on 0xD2 as the ROM's addition does. Black is
+# the HMOVE blank, not a colour register, so it never shifts.
+ROLE_BASE = np.array([0x22, 0x0F, 0x38, 0xC8], dtype=np.int32)
+
+
+def _load_palette() -> np.ndarray:
+    """(128, 4) uint8: ALE's NTSC palette, row k = index 2k as (R, G, B, grayscale)."""
+    with resources.files("jaxpong.data").joinpath("ntsc_palette.npy").open("rb") as f:
+        return np.load(f)
+
+
+NTSC_PALETTE = _load_palette()
 
 TOP_WALL = (24, 33)  # inclusive rows
 BOTTOM_WALL = (194, 209)
@@ -181,6 +182,9 @@ def colour_roles(state: EnvState):
     # Score digits (rows 1-20): the scores computed in the previous frame's overscan.
     et, eo = _score_digits(state.shown_score_enemy)
     pt, po = _score_digits(state.shown_score_player)
+    # The kernel masks the player's digits with the game-on flag: blank once the game timed out.
+    pt = jnp.where(state.game_on, pt, 10)
+    po = jnp.where(state.game_on, po, 10)
     slot_digit = jnp.stack([et, eo, pt, po, jnp.int32(10)])
     digit_of_col = slot_digit[_SLOT_OF_COL]  # (160,)
     lit = jnp.asarray(_DIGITS)[digit_of_col[None, :], jnp.arange(20)[:, None], _LOCAL_COL[None, :]]
@@ -193,17 +197,18 @@ def colour_roles(state: EnvState):
     return role
 
 
+def role_palette(state: EnvState, channels):
+    """(5, len(channels)) uint8: the colour of each role in the last drawn frame."""
+    index = (jnp.asarray(ROLE_BASE) + state.colour_offset) & 0xFE
+    table = jnp.asarray(NTSC_PALETTE[:, channels])
+    return jnp.concatenate([table[index >> 1], table[:1]])  # black = palette index 0
+
+
 def render(state: EnvState):
     """uint8[210, 160, 3]: the RGB frame ALE's ``getScreenRGB()`` shows for ``state``."""
-    palette = jnp.where(
-        state.attract_colours, jnp.asarray(ATTRACT_PALETTE_RGB), jnp.asarray(PALETTE_RGB)
-    )
-    return palette[colour_roles(state)]
+    return role_palette(state, [0, 1, 2])[colour_roles(state)]
 
 
 def render_grayscale(state: EnvState):
     """uint8[210, 160]: ALE's ``getScreenGrayscale()`` for ``state``, drawn without an RGB detour."""
-    palette = jnp.where(
-        state.attract_colours, jnp.asarray(ATTRACT_PALETTE_GRAY), jnp.asarray(PALETTE_GRAY)
-    )
-    return palette[colour_roles(state)]
+    return role_palette(state, 3)[colour_roles(state)]

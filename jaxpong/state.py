@@ -7,9 +7,14 @@ with, a running ALE (see ``env.ale``). Byte-valued fields hold 0..255 and are wr
 exactly where the 6502 wraps; signed bytes (the ball velocity) are held as small signed integers.
 
 A few fields are not in RAM: the paddle potentiometer resistance that ALE keeps on the host, the TIA
-collision latches of the last drawn frame, and two facts about how the last frame was drawn (which
-score digits and which colours it showed), because the game draws the score and colours computed
-one frame earlier.
+collision latches of the last drawn frame, and how the last frame was drawn (which score digits and
+which colour offset it showed, because the game draws the score and colours computed one frame
+earlier, and the power-on ball left in the reset frame).
+
+The game has a length limit: a 16-bit frame counter (``timer_hi:frame_counter``) starts at 1:71 on
+reset, and when it wraps to 0 (65,209 frames later) the ROM ends the game without a winner and drops
+into attract mode: the ball disappears, the player's score is blanked, the enemy's reads 1, and the
+colours shift every 256 frames. ALE does not call that terminal; the episode runs on to truncation.
 """
 
 from __future__ import annotations
@@ -58,13 +63,15 @@ class EnvState:
     shown_score_player: chex.Array  # score drawn in the last frame (digit pointers [71],[75])
     serve_timer: chex.Array  # [11] frames until the serve; ball hidden while > 0
     frame_counter: chex.Array  # [8] +1 per frame, wraps at 256
+    timer_hi: chex.Array  # [9] +1 when frame_counter wraps; the game times out when it wraps to 0
+    game_on: chex.Array  # [16] bit 7: a game is in progress (cleared by the time-out; bool)
     last_hitter: chex.Array  # [18] 0 enemy, 1 player, 255 at game start; picks serve direction
-    attract_timer: chex.Array  # [10] attract-mode colour offset (60 at reset, then 0)
+    attract_timer: chex.Array  # [10] attract-mode timer: cleared every frame of play, +1 per wrap
     fire_latch: chex.Array  # [64] player's FIRE held in the last frame (bool)
     ball_hit_wall: chex.Array  # TIA CXBLPF latch of the last drawn frame (bool)
     ball_hit_enemy: chex.Array  # TIA CXP0FB ball bit of the last drawn frame (bool)
     ball_hit_player: chex.Array  # TIA CXP1FB ball bit of the last drawn frame (bool)
-    attract_colours: chex.Array  # the last frame was drawn in attract colours (bool)
+    colour_offset: chex.Array  # added to every colour of the last frame: nibble-swap of [10]
     stale_ball: chex.Array  # the last frame shows the power-on ball left over by the reset (bool)
     episode_frame: chex.Array  # ALE's episode frame number
     game_over: chex.Array  # a side reached 21; ALE no longer emulates (bool)
@@ -101,13 +108,15 @@ def initial_state() -> EnvState:
         shown_score_player=_i(0),
         serve_timer=_i(59),
         frame_counter=_i(71),
+        timer_hi=_i(1),
+        game_on=_b(True),
         last_hitter=_i(255),
         attract_timer=_i(60),
         fire_latch=_b(False),
         ball_hit_wall=_b(False),
         ball_hit_enemy=_b(False),
         ball_hit_player=_b(False),
-        attract_colours=_b(True),
+        colour_offset=_i(0xC3),  # nibble-swap(60): the reset frame is drawn in attract colours
         stale_ball=_b(True),
         episode_frame=_i(0),
         game_over=_b(False),
