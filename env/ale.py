@@ -164,15 +164,18 @@ def make_held_random_policy(max_hold: int = 30) -> Policy:
     return policy
 
 
-def make_tracking_policy(fire_prob: float = 0.5) -> Policy:
-    """Follows the ball with the paddle at a per-rally offset, so it returns the ball from every part
-    of the paddle (edge hits, steep angles, wall bounces), pressing FIRE often to reach top speed."""
+def make_tracking_policy(fire_prob: float = 0.5, lapse_prob: float = 0.0) -> Policy:
+    """Follows the ball with the paddle at a per-point offset, so it returns the ball from every part
+    of the paddle (edge hits, steep angles, wall bounces), pressing FIRE often to reach top speed.
+    With ``lapse_prob`` it aims far off the ball for a whole point now and then, so games end."""
     aim = {"offset": 0, "serve_timer": 0}
 
     def policy(ram, rng):
         ball_y, paddle_y, serve_timer = int(ram[54]), int(ram[51]), int(ram[11])
         if serve_timer > aim["serve_timer"] or aim["serve_timer"] == 0 and serve_timer > 0:
-            aim["offset"] = int(rng.integers(-6, 17))  # new point: a new place on the paddle
+            # A new point: a new place on the paddle, or now and then a lapse.
+            lapse = rng.random() < lapse_prob
+            aim["offset"] = 60 if lapse else int(rng.integers(-10, 22))
         aim["serve_timer"] = serve_timer
         fire = rng.random() < fire_prob
         if ball_y == 0:
@@ -191,6 +194,7 @@ POLICIES = {
     "random": lambda: uniform_random_policy,
     "held": make_held_random_policy,
     "tracking": make_tracking_policy,
+    "tracking-lapses": lambda: make_tracking_policy(lapse_prob=0.35),
 }
 
 
@@ -206,6 +210,8 @@ class ParityResult:
     mismatch_classes: dict = dataclasses.field(default_factory=dict)
     episodes: int = 0
     scores: list = dataclasses.field(default_factory=list)  # (player, enemy) per finished episode
+    ball_dx_seen: set = dataclasses.field(default_factory=set)  # ALE's ball dx values (coverage)
+    ball_dy_seen: set = dataclasses.field(default_factory=set)
 
     @property
     def percent(self) -> float:
@@ -258,11 +264,15 @@ def run_side_by_side(
     seed: int = 0,
     whole_episodes: bool = True,
     chunk: int = 1024,
+    prepare: Callable | None = None,
 ) -> ParityResult:
     """Play ALE and jaxpong from reset on the same actions and compare every frame, reward, terminal
     and mirrored RAM byte. The policy acts on ALE's RAM; ALE runs a chunk ahead, then jaxpong replays
     the chunk's actions in one ``lax.scan``. With ``whole_episodes`` the last episode is played to its
-    end even past ``frames``; a finished episode starts a new one on both sides."""
+    end even past ``frames``; a finished episode starts a new one on both sides.
+
+    ``prepare(ale)``, if given, runs on ALE after its first reset and may ``setRAM`` and play NOOP
+    frames; jaxpong then jumps in with ``state_from_ale``, so odd situations can be reached fast."""
     rng = np.random.default_rng(seed)
     policy = POLICIES[policy_name]()
     gym_env, ale = make_ale(seed)
@@ -271,6 +281,9 @@ def run_side_by_side(
     result = ParityResult(policy_name, episodes=1)
     classes: dict[str, int] = {}
     _, state = jenv.reset(None, params)
+    if prepare is not None:
+        prepare(ale)
+        state = state_from_ale(ale, PADDLE_DEFAULT, fire_latch=False)
     while True:
         actions, screens, rewards, terminals, rams = _record_ale(ale, action_set, policy, rng, chunk)
         n = len(actions)
@@ -279,7 +292,7 @@ def run_side_by_side(
         state, (obs, our_rewards, our_terminals, our_rams) = _rollout(state, padded, n, params)
         obs, our_rewards = np.asarray(obs[:n]), np.asarray(our_rewards[:n])
         our_terminals, our_rams = np.asarray(our_terminals[:n]), np.asarray(our_rams[:n])
-        pixel_bad = (obs != screens).any(axis=(1, 2, 3))
+        pixel_bad = _frames_differ(obs, screens)
         reward_bad = our_rewards != rewards
         terminal_bad = our_terminals != terminals
         ram_bad = our_rams != rams
@@ -307,6 +320,8 @@ def run_side_by_side(
             result.divergence = "; ".join(what)
         result.frames += n
         result.identical += int((~bad).sum())
+        result.ball_dx_seen |= {int(v) for v in np.unique(rams[:, _RAM_FIELD_NAMES.index("ball_dx")])}
+        result.ball_dy_seen |= {int(v) for v in np.unique(rams[:, _RAM_FIELD_NAMES.index("ball_dy")])}
         if terminals[-1] or ale.game_truncated():
             ram = ale.getRAM()
             result.scores.append((int(ram[14]), int(ram[13])))
@@ -320,6 +335,12 @@ def run_side_by_side(
     result.mismatch_classes = classes
     gym_env.close()
     return result
+
+
+def _frames_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per frame, whether two uint8 frame stacks differ (compared 8 bytes at a time)."""
+    n = a.shape[0]
+    return (a.reshape(n, -1).view(np.uint64) != b.reshape(n, -1).view(np.uint64)).any(axis=1)
 
 
 def _select(pred, a, b):

@@ -56,11 +56,11 @@ def check_action(action, num_actions: int = NUM_ACTIONS, names=ACTION_NAMES):
     a = np.asarray(action)
     allowed = ", ".join(f"{i} {n}" for i, n in enumerate(names))
     if a.dtype.kind not in "iub":
-        raise ValueError(f"invalid action {action!r}: an integer is required ({allowed})")
+        raise ValueError(f"invalid action {a.tolist()!r}: an integer is required ({allowed})")
     bad = a[(a < 0) | (a >= num_actions)]
     if bad.size:
         raise ValueError(
-            f"invalid action {bad.flat[0]!r}: allowed actions are 0..{num_actions - 1} ({allowed})"
+            f"invalid action {bad.flat[0].item()!r}: allowed actions are 0..{num_actions - 1} ({allowed})"
         )
 
 

@@ -38,6 +38,7 @@ NTSC_PALETTE = _load_palette()
 TOP_WALL = (24, 33)  # inclusive rows
 BOTTOM_WALL = (194, 209)
 PLAYFIELD = (34, 193)  # rows between the walls; paddles are visible only here
+BALL_FIRST_ROW = 24  # the kernel draws no ball above the top wall
 ENEMY_COLS = (16, 19)
 PLAYER_COLS = (140, 143)
 PADDLE_HEIGHT = 16
@@ -60,13 +61,6 @@ def _digit_bitmaps() -> np.ndarray:
 
 
 _DIGITS = _digit_bitmaps()
-_COLS = np.arange(WIDTH)
-# For each screen column: which digit slot covers it (4 = none) and the column inside the glyph.
-_SLOT_OF_COL = np.full(WIDTH, 4, np.int32)
-_LOCAL_COL = np.zeros(WIDTH, np.int32)
-for _slot, _c0 in enumerate(DIGIT_COLS):
-    _SLOT_OF_COL[_c0 : _c0 + 12] = _slot
-    _LOCAL_COL[_c0 : _c0 + 12] = np.arange(12)
 
 
 def player_top_row(player_y):
@@ -148,8 +142,24 @@ def _score_digits(score):
     return jnp.where(score >= 10, score // 10, 10), score % 10
 
 
-def colour_roles(state: EnvState):
-    """uint8[210, 160] of colour roles (BG, WHITE, ENEMY, PLAYER, BLACK) for the drawn frame."""
+def _score_lit(state: EnvState):
+    """bool[20, 160]: lit pixels of the score rows (1-20), from the scores of the last overscan."""
+    et, eo = _score_digits(state.shown_score_enemy)
+    pt, po = _score_digits(state.shown_score_player)
+    # The kernel masks the player's digits with the game-on flag: blank once the game timed out.
+    pt = jnp.where(state.game_on, pt, 10)
+    po = jnp.where(state.game_on, po, 10)
+    glyphs = jnp.asarray(_DIGITS)[jnp.stack([et, eo, pt, po])]  # (4, 20, 12)
+    pieces, col = [], 0
+    for slot, c0 in enumerate(DIGIT_COLS):
+        pieces += [jnp.zeros((20, c0 - col), bool), glyphs[slot]]
+        col = c0 + 12
+    pieces.append(jnp.zeros((20, WIDTH - col), bool))
+    return jnp.concatenate(pieces, axis=1)
+
+
+def colour_masks(state: EnvState):
+    """Per colour role, a bool mask broadcastable to (210, 160), in drawing order (later wins)."""
     rows = jnp.arange(HEIGHT)[:, None]
     cols = jnp.arange(WIDTH)[None, :]
 
@@ -159,42 +169,39 @@ def colour_roles(state: EnvState):
     def in_cols(lo, hi):
         return (cols >= lo) & (cols <= hi)
 
-    role = jnp.where(
-        in_rows(*TOP_WALL) | in_rows(*BOTTOM_WALL), jnp.uint8(WHITE), jnp.uint8(BG)
-    )
     in_field = in_rows(*PLAYFIELD)
     e_top = enemy_top_row(state.enemy_y)
     enemy = in_field & in_rows(e_top, e_top + PADDLE_HEIGHT - 1) & in_cols(*ENEMY_COLS)
     p_top = player_top_row(state.player_y)
     player = in_field & in_rows(p_top, p_top + PADDLE_HEIGHT - 1) & in_cols(*PLAYER_COLS)
-    role = jnp.where(enemy, jnp.uint8(ENEMY), role)
-    role = jnp.where(player, jnp.uint8(PLAYER), role)
 
     # Ball: playfield and ball have priority over the paddles, and share the wall's colour.
     bcols, tops, bottoms, visible = ball_rows(state)
-    ball = jnp.zeros((HEIGHT, WIDTH), bool)
-    for k in range(2):
-        ball = ball | ((cols == bcols[k]) & (rows >= tops[k]) & (rows <= bottoms[k]))
+    ball = visible & (rows >= BALL_FIRST_ROW) & (
+        ((cols == bcols[0]) & (rows >= tops[0]) & (rows <= bottoms[0]))
+        | ((cols == bcols[1]) & (rows >= tops[1]) & (rows <= bottoms[1]))
+    )
     stale = in_rows(*STALE_BALL[0]) & in_cols(*STALE_BALL[1])
-    ball = jnp.where(state.stale_ball, stale, ball & visible)
-    role = jnp.where(ball, jnp.uint8(WHITE), role)
+    ball = jnp.where(state.stale_ball, stale, ball)
+    white = in_rows(*TOP_WALL) | in_rows(*BOTTOM_WALL) | ball
 
-    # Score digits (rows 1-20): the scores computed in the previous frame's overscan.
-    et, eo = _score_digits(state.shown_score_enemy)
-    pt, po = _score_digits(state.shown_score_player)
-    # The kernel masks the player's digits with the game-on flag: blank once the game timed out.
-    pt = jnp.where(state.game_on, pt, 10)
-    po = jnp.where(state.game_on, po, 10)
-    slot_digit = jnp.stack([et, eo, pt, po, jnp.int32(10)])
-    digit_of_col = slot_digit[_SLOT_OF_COL]  # (160,)
-    lit = jnp.asarray(_DIGITS)[digit_of_col[None, :], jnp.arange(20)[:, None], _LOCAL_COL[None, :]]
-    score_colour = jnp.where(jnp.asarray(_SLOT_OF_COL) < 2, jnp.uint8(ENEMY), jnp.uint8(PLAYER))
-    score_role = jnp.where(lit, score_colour[None, :], jnp.uint8(BG))
-    role = role.at[SCORE_ROWS[0] : SCORE_ROWS[1] + 1].set(score_role)
+    # Score digits (rows 1-20), coloured by side.
+    lit = jnp.pad(_score_lit(state), ((SCORE_ROWS[0], HEIGHT - SCORE_ROWS[1] - 1), (0, 0)))
+    enemy = enemy | (lit & (cols < WIDTH // 2))
+    player = player | (lit & (cols >= WIDTH // 2))
+    black = (rows == 0) & (cols < 8)  # the HMOVE blank
+    return {ENEMY: enemy, PLAYER: player, WHITE: white, BLACK: black}
 
-    # Row 0, columns 0-7: the HMOVE blank.
-    role = jnp.where((rows == 0) & (cols < 8), jnp.uint8(BLACK), role)
-    return role
+
+def _paint(state: EnvState, channels):
+    """Composite the colour masks over the background with the last frame's palette."""
+    colours = role_palette(state, channels)
+    shape = (HEIGHT, WIDTH) + ((len(channels),) if isinstance(channels, list) else ())
+    expand = (lambda m: m[..., None]) if isinstance(channels, list) else (lambda m: m)
+    image = jnp.broadcast_to(colours[BG], shape)
+    for role, mask in colour_masks(state).items():
+        image = jnp.where(expand(mask), colours[role], image)
+    return image
 
 
 def role_palette(state: EnvState, channels):
@@ -206,9 +213,9 @@ def role_palette(state: EnvState, channels):
 
 def render(state: EnvState):
     """uint8[210, 160, 3]: the RGB frame ALE's ``getScreenRGB()`` shows for ``state``."""
-    return role_palette(state, [0, 1, 2])[colour_roles(state)]
+    return _paint(state, [0, 1, 2])
 
 
 def render_grayscale(state: EnvState):
     """uint8[210, 160]: ALE's ``getScreenGrayscale()`` for ``state``, drawn without an RGB detour."""
-    return role_palette(state, 3)[colour_roles(state)]
+    return _paint(state, 3)

@@ -1,0 +1,134 @@
+"""The renderer on thousands of states placed into ALE with ``setRAM``, pixel for pixel.
+
+Each sample restores one of a few dozen in-play ALE states (different paddle resistances and frame
+parities, so both pot readings occur), writes ball position, paddles and scores into RAM, lets ALE
+draw one frame, and compares ALE's picture with jaxpong's render of the state read back from ALE.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from env import ale as bridge
+from jaxpong import env as jenv
+from jaxpong.state import PADDLE_DEFAULT
+
+SAMPLES = 2400
+BATCH = 400
+
+
+def _digit_pointers(score):
+    return 202 + 5 * (score % 10), 202 + 5 * (score // 10)
+
+
+def _bases(ale, action_set, rng, count=300):
+    """In-play ALE states from natural play, so the ball's horizontal position (which the TIA
+    keeps by relative motion, not from RAM) is consistent; near the goals (the wrap at column 0
+    included) every frame is kept. Each comes with the resistance its last action left."""
+    track = bridge.make_tracking_policy(fire_prob=0.7)
+
+    def policy(ram):
+        # Miss the fastest balls now and then, so the ball runs on to x = 208 (column 159 and 0).
+        if ram[58] == 256 - 4 and ram[49] > 150 and rng.random() < 0.9:
+            return 2 if ram[51] > 120 else 3  # away from the middle
+        return track(ram, rng)
+
+    bases, resistance, t = [], PADDLE_DEFAULT, 0
+    while len(bases) < count:
+        action = policy(ale.getRAM())
+        ale.act(action_set[action])
+        resistance = bridge.next_resistance(resistance, action)
+        t += 1
+        ram = ale.getRAM()
+        near_goal = ram[49] >= 196 or ram[49] <= 60
+        if ram[11] == 0 and ram[54] != 0 and (near_goal or t % 11 == 0):
+            bases.append((ale.cloneState(), resistance))
+        if ale.game_over():
+            ale.reset_game()
+            resistance = PADDLE_DEFAULT
+    return bases
+
+
+def _placements(rng, n):
+    """Ball rows anywhere, paddles anywhere (half hidden in the walls included), every score 0-21
+    on both sides. The enemy's y is kept even, as the AI's 2-pixel steps from 128 keep it."""
+    i = np.arange(n)
+    y = rng.integers(38, 216, n)
+    enemy = 2 * rng.integers(0, 116, n)
+    enemy[i % 7 == 0] = 2 * rng.integers(15, 25, (i % 7 == 0).sum())  # partly hidden at the top
+    enemy[i % 7 == 1] = 2 * rng.integers(94, 106, (i % 7 == 1).sum())  # partly hidden at the bottom
+    player = rng.integers(38, 204, n)
+    player[i % 5 == 0] = rng.integers(38, 52, (i % 5 == 0).sum())
+    player[i % 5 == 1] = rng.integers(190, 204, (i % 5 == 1).sum())
+    score_enemy = i % 22
+    score_player = (i * 7 + 3) % 22
+    return y, enemy, player, score_enemy, score_player
+
+
+def _shown_score(ram, ones, tens):
+    return 10 * ((int(ram[tens]) - 202) // 5) + (int(ram[ones]) - 202) // 5
+
+
+@pytest.fixture(scope="module")
+def placed_states():
+    """Place, let ALE run one frame (so the TIA's vertical delay follows the new ball row), then
+    compare the second frame. Its digits come from the score pointers, placed after the first
+    frame: a score of 21 in RAM would end the game, and ALE stops emulating at the end."""
+    env, ale = bridge.make_ale(seed=0)
+    action_set = bridge.ale_action_set(env)
+    rng = np.random.default_rng(1234)
+    bases = _bases(ale, action_set, rng)
+    states, rgb, gray = [], [], []
+    for y, e, p, se, sp in zip(*_placements(rng, SAMPLES)):
+        snapshot, resistance = bases[int(rng.integers(len(bases)))]
+        ale.restoreState(snapshot)
+        for index, value in [(54, y), (21, e), (60, p), (13, min(se, 19)), (14, min(sp, 19))]:
+            ale.setRAM(index, int(value))
+        ale.act(action_set[0])
+        for (ones, tens), score in [((69, 73), se), ((71, 75), sp)]:
+            lo_ones, lo_tens = _digit_pointers(int(score))
+            ale.setRAM(ones, lo_ones)
+            ale.setRAM(tens, lo_tens)
+        ale.act(action_set[0])
+        assert not ale.game_over()
+        state = bridge.state_from_ale(ale, resistance, fire_latch=False)
+        state = state.replace(shown_score_enemy=np.int32(se), shown_score_player=np.int32(sp))
+        states.append(state)
+        rgb.append(ale.getScreenRGB())
+        gray.append(ale.getScreenGrayscale())
+    batch = jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *states)
+    return batch, np.stack(rgb), np.stack(gray)
+
+
+def _in_batches(fn, batch, n):
+    out = []
+    for start in range(0, n, BATCH):
+        part = jax.tree_util.tree_map(lambda a: a[start : start + BATCH], batch)
+        out.append(np.asarray(fn(part)))
+    return np.concatenate(out)
+
+
+def test_placed_states_cover_what_they_should(placed_states):
+    batch, _, _ = placed_states
+    cols = (np.asarray(batch.ball_x) - 49) % 160
+    assert (cols == 159).any()  # second pixel at column 0
+    assert set(np.asarray(batch.shown_score_enemy)) == set(range(22))
+    assert set(np.asarray(batch.shown_score_player)) == set(range(22))
+    assert set(np.asarray(batch.pot_reading)) > {110}  # both pot readings drive the ball-row rule
+    enemy_top = np.asarray(batch.enemy_y) - 15
+    assert ((enemy_top < 34) & (enemy_top + 15 >= 34)).any()
+    assert ((enemy_top <= 193) & (enemy_top + 15 > 193)).any()
+
+
+def test_rgb_render_matches_ale_on_placed_states(placed_states):
+    batch, rgb, _ = placed_states
+    ours = _in_batches(jax.jit(jax.vmap(jenv.render)), batch, SAMPLES)
+    bad = np.flatnonzero((ours != rgb).any(axis=(1, 2, 3)))
+    assert bad.size == 0, f"{bad.size} of {SAMPLES} frames differ, first at sample {bad[:5]}"
+
+
+def test_grayscale_render_matches_ale_on_placed_states(placed_states):
+    batch, _, gray = placed_states
+    ours = _in_batches(jax.jit(jax.vmap(jenv.render_grayscale)), batch, SAMPLES)
+    bad = np.flatnonzero((ours != gray).any(axis=(1, 2)))
+    assert bad.size == 0, f"{bad.size} of {SAMPLES} frames differ, first at sample {bad[:5]}"
