@@ -10,9 +10,11 @@ For each batch size N the env is ``vmap``-ed over N games inside one ``jax.lax.s
   checksum in the carry, so XLA cannot drop the rendering. Obs are never stacked in the scan output
   (4096 envs x 210x160x3 bytes is 413 MB per frame step).
 
-Compile time (``jit(...).lower(...).compile()``) is reported separately; after one warm-up call the
-steady-state time is the median of ``--repeats`` timed calls (``jax.block_until_ready``); the best is
-printed too.
+Compile time (``jit(...).lower(...).compile()``) is reported separately, and so is the first call
+(first execution of the compiled rollout). The steady state is then ``--repeats`` timed calls
+(``jax.block_until_ready``): frames/s is the best of them, the median is printed beside it. The CPU
+time other processes used during the timed calls is printed too (``other``, in cores), because on a
+shared machine contention, not the code, is what makes runs differ.
 
 In the same run ALE's single-env speed is measured as the reference: gymnasium ``ALE/Pong-v5`` with
 ``frameskip=1, repeat_action_probability=0`` (RGB obs, i.e. ``getScreenRGB`` every frame) stepping
@@ -29,6 +31,7 @@ import argparse
 import os
 import platform
 import statistics
+import subprocess
 import time
 
 import jax
@@ -46,12 +49,20 @@ DEFAULT_NUM_ENVS = (1, 4, 16, 64, 256, 1024, 4096)
 # --------------------------------------------------------------------------------------------------
 
 
-def make_rollout(num_envs: int, num_frames: int, params):
-    """``rollout(key) -> (checksum, episodes_ended)`` over ``num_frames`` frames of ``num_envs`` envs."""
+def make_rollout(num_envs: int, num_frames: int, params, render: bool = True):
+    """``rollout(key) -> (checksum, episodes_ended)`` over ``num_frames`` frames of ``num_envs`` envs.
+
+    ``render=False`` (``--no-render``) runs only the game logic (``env.step_state``) and checksums
+    the player's paddle instead of a frame: the cost of everything but drawing.
+    """
     init = initial_state()
 
     def step_one(state, action):
-        obs, state, reward, terminated, truncated, _ = env.step(None, state, action, params)
+        if render:
+            obs, state, reward, terminated, truncated, _ = env.step(None, state, action, params)
+        else:
+            state, reward, terminated, truncated, _ = env.step_state(state, action, params)
+            obs = state.player_y
         return obs, state, terminated | truncated
 
     batched_step = jax.vmap(step_one)
@@ -61,7 +72,10 @@ def make_rollout(num_envs: int, num_frames: int, params):
         key, sub = jax.random.split(key)
         actions = jax.random.randint(sub, (num_envs,), 0, env.NUM_ACTIONS, dtype=jnp.int32)
         obs, state, done = batched_step(state, actions)
-        # Consume every pixel: wrapping int32 sum of the whole (N, 210, 160, 3) frame batch.
+        # The barrier makes XLA materialise the uint8 frames exactly as ``env.step`` returns them
+        # (no fusing of the consumer into the renderer); then every pixel is read: a wrapping int32
+        # sum of the whole (N, 210, 160, 3) batch, added to the carry.
+        obs = jax.lax.optimization_barrier(obs)
         checksum = checksum + jnp.sum(obs, dtype=jnp.int32)
         # Auto-reset finished envs to the (constant) reset state.
         state = jax.tree_util.tree_map(lambda i, s: jnp.where(done, i, s), init, state)
@@ -82,34 +96,62 @@ def default_frames(num_envs: int, total: int) -> int:
     return max(total // num_envs, 8)
 
 
-def bench_jax(num_envs: int, num_frames: int, repeats: int, params):
-    rollout = make_rollout(num_envs, num_frames, params)
-    key = jax.random.key(0)
+_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _busy_cpu_s() -> float:
+    """CPU-seconds all cores of the machine have been busy (from /proc/stat; 0 where unavailable)."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except OSError:
+        return 0.0
+    return (sum(v) - v[3] - v[4]) / _HZ  # minus idle and iowait
+
+
+def timed(fn):
+    """Run ``fn()``; return ``(wall_s, own_cores, other_cores)``.
+
+    ``own_cores``: this process's CPU time / wall (threads included); ``other_cores``: the rest of
+    the machine's busy CPU time / wall, i.e. how many cores other processes took meanwhile.
+    """
+    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), _busy_cpu_s()
+    fn()
+    wall = time.perf_counter() - t0
+    own = sum(os.times()[:2]) - own0
+    other = max(_busy_cpu_s() - busy0 - own, 0.0)
+    return wall, own / wall, other / wall
+
+
+def summarize(frames: int, runs):
+    walls = [w for w, _, _ in runs]
+    return {
+        "fps_best": frames / min(walls),
+        "fps_median": frames / statistics.median(walls),
+        "own_cores": statistics.mean(o for _, o, _ in runs),
+        "other_cores": statistics.mean(x for _, _, x in runs),
+    }
+
+
+def bench_jax(num_envs: int, num_frames: int, repeats: int, params, render: bool = True):
+    rollout = make_rollout(num_envs, num_frames, params, render)
     t0 = time.perf_counter()
-    compiled = jax.jit(rollout).lower(key).compile()
+    compiled = jax.jit(rollout).lower(jax.random.key(0)).compile()
     compile_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(jax.random.key(1)))  # warm-up (first execution, allocations)
     first_s = time.perf_counter() - t0
 
-    times, episodes = [], 0
+    runs, episodes, results = [], 0, []
     for r in range(repeats):
-        t0 = time.perf_counter()
-        checksum, ep = jax.block_until_ready(compiled(jax.random.key(2 + r)))
-        times.append(time.perf_counter() - t0)
-        episodes += int(ep)
-    frames = num_envs * num_frames
-    return {
-        "num_envs": num_envs,
-        "frames_per_env": num_frames,
-        "fps_median": frames / statistics.median(times),
-        "fps_best": frames / min(times),
-        "compile_s": compile_s,
-        "first_s": first_s,
-        "episodes": episodes,
-        "checksum": int(checksum),
-    }
+        key = jax.random.key(2 + r)
+        runs.append(timed(lambda: results.append(jax.block_until_ready(compiled(key)))))
+        episodes += int(results[-1][1])
+    res = summarize(num_envs * num_frames, runs)
+    res.update(num_envs=num_envs, frames_per_env=num_frames, compile_s=compile_s,
+               first_s=first_s, episodes=episodes, checksum=int(results[-1][0]))
+    return res
 
 
 # --------------------------------------------------------------------------------------------------
@@ -117,42 +159,46 @@ def bench_jax(num_envs: int, num_frames: int, repeats: int, params):
 # --------------------------------------------------------------------------------------------------
 
 
-def bench_ale_gym(num_frames: int, repeats: int, seed: int = 0):
+def _make_ale_env(seed: int):
     import gymnasium as gym
     import ale_py
 
     gym.register_envs(ale_py)
-    e = gym.make("ALE/Pong-v5", frameskip=1, repeat_action_probability=0.0)  # obs_type="rgb"
+    # obs_type="rgb" (the default): every step returns getScreenRGB's frame.
+    e = gym.make("ALE/Pong-v5", frameskip=1, repeat_action_probability=0.0)
     e.reset(seed=seed)
+    return e
+
+
+def bench_ale_gym(num_frames: int, repeats: int, seed: int = 0):
+    """gymnasium ``ALE/Pong-v5`` (frameskip 1, no sticky actions), uniform random actions."""
+    e = _make_ale_env(seed)
     rng = np.random.default_rng(seed)
-    n_act = e.action_space.n
-    acc = 0
+    n_act = int(e.action_space.n)
+    checksum = [0]
 
     def run():
-        nonlocal acc
-        actions = rng.integers(0, n_act, size=num_frames)
-        t0 = time.perf_counter()
-        for a in actions:
-            obs, _, terminated, truncated, _ = e.step(a)
-            if terminated or truncated:
-                e.reset()
-        dt = time.perf_counter() - t0
-        acc += int(obs[100, 80, 0])  # touch the last frame
-        return dt
+        actions = rng.integers(0, n_act, size=num_frames)  # drawn outside the timed loop
+
+        def loop():
+            obs = None
+            for a in actions:
+                obs, _, terminated, truncated, _ = e.step(a)
+                if terminated or truncated:
+                    e.reset()
+            checksum[0] += int(obs[100, 80, 0])
+
+        return timed(loop)
 
     run()  # warm-up
-    times = [run() for _ in range(repeats)]
+    runs = [run() for _ in range(repeats)]
     e.close()
-    return num_frames / statistics.median(times), num_frames / min(times)
+    return summarize(num_frames, runs)
 
 
 def bench_ale_raw(num_frames: int, repeats: int, seed: int = 0):
-    import gymnasium as gym
-    import ale_py
-
-    gym.register_envs(ale_py)
-    e = gym.make("ALE/Pong-v5", frameskip=1, repeat_action_probability=0.0)
-    e.reset(seed=seed)
+    """Bare ``ale.act(a)`` + ``ale.getScreenRGB(buf)`` loop on the same emulator, reset on game over."""
+    e = _make_ale_env(seed)
     ale = e.unwrapped.ale
     action_set = list(e.unwrapped._action_set)
     rng = np.random.default_rng(seed)
@@ -161,18 +207,20 @@ def bench_ale_raw(num_frames: int, repeats: int, seed: int = 0):
 
     def run():
         actions = [action_set[i] for i in rng.integers(0, len(action_set), size=num_frames)]
-        t0 = time.perf_counter()
-        for a in actions:
-            ale.act(a)
-            ale.getScreenRGB(buf)
-            if ale.game_over():
-                ale.reset_game()
-        return time.perf_counter() - t0
+
+        def loop():
+            for a in actions:
+                ale.act(a)
+                ale.getScreenRGB(buf)
+                if ale.game_over():
+                    ale.reset_game()
+
+        return timed(loop)
 
     run()  # warm-up
-    times = [run() for _ in range(repeats)]
+    runs = [run() for _ in range(repeats)]
     e.close()
-    return num_frames / statistics.median(times), num_frames / min(times)
+    return summarize(num_frames, runs)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -189,18 +237,36 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def git_rev() -> str:
+    try:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        out = subprocess.run(["git", "-C", root, "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--num-envs", type=int, nargs="+", default=None,
-                    help=f"batch sizes N (default {' '.join(map(str, DEFAULT_NUM_ENVS))})")
+                    help=f"batch sizes N (default: {' '.join(map(str, DEFAULT_NUM_ENVS))})")
     ap.add_argument("--frames", type=int, default=None,
-                    help="frames per env per timed call (default: about --total-frames / N, >= 8)")
+                    help="frames per env per timed call, for every N "
+                         "(default: --total-frames / N, at least 8)")
     ap.add_argument("--total-frames", type=int, default=32768,
-                    help="frames per timed call summed over envs, when --frames is not given")
-    ap.add_argument("--repeats", type=int, default=3, help="timed calls per N (median reported)")
-    ap.add_argument("--ale-frames", type=int, default=20000, help="frames per timed ALE run")
+                    help="frames per timed call summed over the N envs, when --frames is not given "
+                         "(default 32768)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed calls per N (default 5)")
+    ap.add_argument("--ale-frames", type=int, default=20000,
+                    help="frames per timed ALE run (default 20000)")
     ap.add_argument("--no-ale", action="store_true", help="skip the ALE reference")
-    ap.add_argument("--quick", action="store_true", help="smoke run: N = 1, 64, few frames")
+    ap.add_argument("--no-render", action="store_true",
+                    help="game logic only (env.step_state, no frame drawn): shows what rendering "
+                         "costs; not comparable with ALE's RGB numbers")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: N = 1, 64, 2048 frames per call, 2 repeats (< 1 minute)")
     args = ap.parse_args(argv)
 
     if args.quick:
@@ -210,40 +276,48 @@ def main(argv=None):
         args.ale_frames = min(args.ale_frames, 2000)
     else:
         num_envs = args.num_envs or list(DEFAULT_NUM_ENVS)
+    if min(num_envs) < 1 or (args.frames is not None and args.frames < 1) or args.repeats < 1:
+        ap.error("--num-envs, --frames and --repeats must be >= 1")
 
     params = env.default_params()
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({jax.devices()[0]}), "
-          f"nproc {os.cpu_count()}, CPU {cpu_model()}")
+    dev = jax.devices()[0]
+    print(f"jaxpong {git_rev()} | jax {jax.__version__} on {dev.platform} ({dev.device_kind}) | "
+          f"nproc {os.cpu_count()} | CPU {cpu_model()}")
+    print("frames/s: best of the timed runs (median in brackets); 'cores' = CPU cores this process "
+          "used, 'other' = cores other processes kept busy (contention), both averaged over the "
+          "timed runs")
 
     ale_fps = None
     if not args.no_ale:
         import ale_py
 
-        gym_med, gym_best = bench_ale_gym(args.ale_frames, args.repeats)
-        raw_med, raw_best = bench_ale_raw(args.ale_frames, args.repeats)
-        ale_fps = gym_med
-        print(f"ale-py {ale_py.__version__}, {args.ale_frames} frames x {args.repeats} runs, "
-              f"median (best):")
-        print(f"  gymnasium ALE/Pong-v5 frameskip=1 rap=0 (RGB obs): "
-              f"{gym_med:9.0f} frames/s ({gym_best:.0f})")
-        print(f"  raw ale.act + getScreenRGB loop:                  "
-              f"{raw_med:9.0f} frames/s ({raw_best:.0f})")
+        g = bench_ale_gym(args.ale_frames, args.repeats)
+        r = bench_ale_raw(args.ale_frames, args.repeats)
+        ale_fps = g["fps_best"]
+        print()
+        print(f"ALE single env (ale-py {ale_py.__version__}), {args.ale_frames} random-action frames "
+              f"x {args.repeats} runs, RGB frame every frame:")
+        for name, x in (("gymnasium ALE/Pong-v5, frameskip=1, rap=0", g),
+                        ("raw ale.act + getScreenRGB loop", r)):
+            print(f"  {name:<42} {x['fps_best']:>8.0f} frames/s ({x['fps_median']:.0f})  "
+                  f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}")
 
     print()
-    print("jaxpong env.step (RGB render every frame), vmap over N inside lax.scan; "
-          f"frames/s = median of {args.repeats} timed calls (best in brackets); "
-          "ratio vs gymnasium ALE single env")
-    header = (f"{'N envs':>7} | {'frames/env':>10} | {'frames/s':>10} | {'(best)':>10} | "
-              f"{'x ALE':>7} | {'compile s':>9} | {'1st call s':>10} | {'episodes':>8}")
+    what = "env.step_state (NO render)" if args.no_render else "env.step (RGB obs every frame)"
+    print(f"jaxpong {what}, vmap over N envs inside lax.scan, "
+          f"{args.repeats} timed calls per N; x ALE = vs gymnasium ALE single env (best vs best)")
+    header = (f"{'N envs':>6} | {'frames/env':>10} | {'frames/s':>9} | {'(median)':>9} | "
+              f"{'x ALE':>6} | {'compile s':>9} | {'1st call s':>10} | {'cores':>5} | {'other':>5} | "
+              f"{'episodes':>8}")
     print(header)
     print("-" * len(header))
     for n in num_envs:
         frames = args.frames or default_frames(n, args.total_frames)
-        r = bench_jax(n, frames, args.repeats, params)
-        ratio = f"{r['fps_median'] / ale_fps:7.2f}" if ale_fps else f"{'-':>7}"
-        print(f"{n:>7} | {frames:>10} | {r['fps_median']:>10.0f} | {r['fps_best']:>10.0f} | "
-              f"{ratio} | {r['compile_s']:>9.2f} | {r['first_s']:>10.2f} | {r['episodes']:>8}",
-              flush=True)
+        x = bench_jax(n, frames, args.repeats, params, render=not args.no_render)
+        ratio = f"{x['fps_best'] / ale_fps:6.2f}" if ale_fps else f"{'-':>6}"
+        print(f"{n:>6} | {frames:>10} | {x['fps_best']:>9.0f} | {x['fps_median']:>9.0f} | "
+              f"{ratio} | {x['compile_s']:>9.2f} | {x['first_s']:>10.2f} | "
+              f"{x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | {x['episodes']:>8}", flush=True)
 
 
 if __name__ == "__main__":

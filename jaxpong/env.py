@@ -64,7 +64,7 @@ def check_action(action, num_actions: int = NUM_ACTIONS, names=ACTION_NAMES):
         )
 
 
-def _check_params(params: EnvParams):
+def check_params(params: EnvParams):
     cap = params.max_num_frames_per_episode
     if isinstance(cap, jax.core.Tracer):
         return
@@ -89,10 +89,13 @@ def _truncated(state: EnvState, params: EnvParams):
     return (cap > 0) & (state.episode_frame >= cap)
 
 
-@jax.jit
-def _reset(params: EnvParams):
+def reset_pure(params: EnvParams):
+    """``reset`` without host checks, for use inside ``jit``."""
     state = initial_state()
     return _render.render(state), state
+
+
+_reset = jax.jit(reset_pure)
 
 
 def _select(pred, on_true, on_false):
@@ -126,17 +129,20 @@ def step_state(state: EnvState, action, params: EnvParams):
     return new_state, reward, terminated, truncated, info
 
 
-@jax.jit
-def _step(state: EnvState, action, params: EnvParams):
+def step_pure(state: EnvState, action, params: EnvParams):
+    """``step`` without host checks, for use inside ``jit``."""
     new_state, reward, terminated, truncated, info = step_state(state, action, params)
     return _render.render(new_state), new_state, reward, terminated, truncated, info
+
+
+_step = jax.jit(step_pure)
 
 
 def reset(key, params: EnvParams | None = None):
     """ALE's reset: ``(obs, state)``, obs the reset frame (attract colours, stale ball)."""
     del key  # ALE's reset is deterministic
     params = default_params() if params is None else params
-    _check_params(params)
+    check_params(params)
     return _reset(params)
 
 
@@ -145,5 +151,5 @@ def step(key, state: EnvState, action, params: EnvParams | None = None):
     del key  # the raw game draws no random numbers
     params = default_params() if params is None else params
     check_action(action)
-    _check_params(params)
+    check_params(params)
     return _step(state, action, params)

@@ -1,0 +1,114 @@
+"""The environment interface every jaxpong env and wrapper shares, and the raw game behind it.
+
+An environment is a small Python object holding only static configuration (what changes shapes or
+control flow: frame skip, screen size, action set); everything that varies at run time lives in the
+``params`` pytree, and all state in the ``state`` pytree, so ``reset`` and ``step`` are pure and can be
+``jit``-ed, ``vmap``-ed and ``scan``-ned. Besides the gymnax-style pair, each env exposes what outer
+wrappers need without a detour through pixels: ``game_state(state)`` (the raw game underneath) and
+``frame_info`` aggregated over the frames a step covered.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxpong import env as raw
+from jaxpong import render
+from jaxpong.state import EnvParams, EnvState
+
+
+class Environment:
+    """Base class: ``reset(key, params) -> (obs, state)``; ``step(key, state, action, params) ->
+    (obs, state, reward, terminated, truncated, info)``.
+
+    ``step`` and ``reset`` check concrete arguments on the host (a bad action or parameter raises a
+    ``ValueError`` naming it) and run a jitted ``transition`` / ``initial``; subclasses implement
+    those two pure functions, and wrappers call their inner env's pure functions directly.
+    """
+
+    num_actions: int
+    observation_shape: tuple
+    observation_dtype = jnp.uint8
+    action_names: tuple
+
+    def default_params(self):
+        raise NotImplementedError
+
+    def check_params(self, params):
+        """Raise ``ValueError`` on a concrete parameter out of range (traced values pass)."""
+
+    def initial(self, key, params):
+        """Pure reset: ``(obs, state)``."""
+        raise NotImplementedError
+
+    def transition(self, key, state, action, params):
+        """Pure step: ``(obs, state, reward, terminated, truncated, info)``."""
+        raise NotImplementedError
+
+    def reset(self, key, params=None):
+        params = self.default_params() if params is None else params
+        self.check_params(params)
+        return self._jitted("initial")(key, params)
+
+    def step(self, key, state, action, params=None):
+        params = self.default_params() if params is None else params
+        self.check_action(action)
+        self.check_params(params)
+        return self._jitted("transition")(key, state, action, params)
+
+    def _jitted(self, name):
+        cache = self.__dict__.setdefault("_jit_cache", {})
+        if name not in cache:
+            cache[name] = jax.jit(getattr(self, name))
+        return cache[name]
+
+    def game_state(self, state) -> EnvState:
+        """The raw game state inside this env's state."""
+        raise NotImplementedError
+
+    def check_action(self, action):
+        raw.check_action(action, self.num_actions, self.action_names)
+
+    def __repr__(self):
+        return f"{type(self).__name__}({self._describe()})"
+
+    def _describe(self) -> str:
+        return ""
+
+
+class RawPong(Environment):
+    """The raw game: one emulator frame per step, RGB observations, ALE's 6 Pong actions."""
+
+    num_actions = raw.NUM_ACTIONS
+    observation_shape = (render.HEIGHT, render.WIDTH, 3)
+    action_names = raw.ACTION_NAMES
+
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def check_params(self, params):
+        raw.check_params(params)
+
+    def initial(self, key, params):
+        return raw.reset_pure(params)
+
+    def transition(self, key, state, action, params):
+        return raw.step_pure(state, action, params)
+
+    def step_state(self, key, state, action, params):
+        """One frame without drawing it (for wrappers that observe only some frames)."""
+        del key
+        return raw.step_state(state, action, params)
+
+    def game_state(self, state) -> EnvState:
+        return state
+
+
+def select_tree(pred, on_true, on_false):
+    """Element-wise ``where`` over two pytrees of the same structure (``pred`` broadcasts)."""
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(jnp.reshape(pred, pred.shape + (1,) * (a.ndim - pred.ndim)), a, b),
+        on_true,
+        on_false,
+    )
