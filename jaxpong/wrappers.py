@@ -161,30 +161,89 @@ def game_info(game: EnvState) -> dict:
 # --- AtariPreprocessing ---------------------------------------------------------------------------
 
 
-def area_resize_weights(n_in: int, n_out: int) -> np.ndarray:
-    """(n_out, n_in) float32: OpenCV's INTER_AREA weights for a downscale, each output pixel the
-    overlap-weighted mean of the source pixels its footprint covers."""
+def area_resize_table(n_in: int, n_out: int):
+    """OpenCV's INTER_AREA table for one axis of a non-integer downscale (``computeResizeAreaTab``):
+    for each output index, up to ``k`` (source index, float32 weight) pairs in source order, padded
+    with weight 0. Overlaps under 1e-3 of a pixel are dropped, as OpenCV drops them."""
     if n_out > n_in:
-        raise ValueError(f"INTER_AREA weights here are for downscaling only, got {n_in} -> {n_out}")
+        raise ValueError(f"INTER_AREA is reproduced for downscaling only, got {n_in} -> {n_out}")
     scale = n_in / n_out
-    w = np.zeros((n_out, n_in), np.float64)
-    for j in range(n_out):
-        lo, hi = j * scale, (j + 1) * scale
-        for i in range(int(np.floor(lo)), min(int(np.ceil(hi)), n_in)):
-            w[j, i] = (min(hi, i + 1) - max(lo, i)) / scale
-    return w.astype(np.float32)
+    entries = []
+    for d in range(n_out):
+        fsx1 = d * scale
+        fsx2 = fsx1 + scale
+        cell = min(scale, n_in - fsx1)
+        sx1, sx2 = int(np.ceil(fsx1)), int(np.floor(fsx2))
+        sx2 = min(sx2, n_in - 1)
+        sx1 = min(sx1, sx2)
+        row = []
+        if sx1 - fsx1 > 1e-3:
+            row.append((sx1 - 1, (sx1 - fsx1) / cell))
+        for sx in range(sx1, sx2):
+            row.append((sx, 1.0 / cell))
+        if fsx2 - sx2 > 1e-3:
+            row.append((sx2, min(min(fsx2 - sx2, 1.0), cell) / cell))
+        entries.append(row)
+    k = max(len(row) for row in entries)
+    index = np.zeros((n_out, k), np.int32)
+    weight = np.zeros((n_out, k), np.float32)
+    for d, row in enumerate(entries):
+        for j, (src, w) in enumerate(row):
+            index[d, j], weight[d, j] = src, np.float32(w)
+    return index, weight
 
 
-def area_resize(image, w_rows, w_cols):
-    """uint8 resize: horizontal pass then vertical, in float32, rounded half to even (cv2's
-    INTER_AREA bit for bit, per the measured recipe and ``tests/test_wrappers.py``)."""
-    img = image.astype(jnp.float32)
-    hp = jax.lax.Precision.HIGHEST
-    if img.ndim == 2:
-        out = jnp.matmul(w_rows, jnp.matmul(img, w_cols.T, precision=hp), precision=hp)
-    else:  # (H, W, C): resize each channel
-        out = jnp.einsum("oh,hwc,pw->opc", w_rows, img, w_cols, precision=hp)
-    return jnp.clip(jnp.rint(out), 0, 255).astype(jnp.uint8)
+class AreaResize:
+    """cv2.resize(..., interpolation=INTER_AREA) for a fixed non-integer downscale, bit for bit.
+
+    OpenCV accumulates in float32, in a fixed order: each source row is resized horizontally
+    (products added in source order), then the rows are added with their vertical weights, then
+    rounded half to even. A matrix product would add in another order (and may fuse multiply-adds),
+    which flips ties; so this does the same float32 operations in the same order, with static
+    gathers. Integer scale factors take a different path in OpenCV and are refused.
+    """
+
+    def __init__(self, in_shape: tuple[int, int], out_shape: tuple[int, int]):
+        (h, w), (oh, ow) = in_shape, out_shape
+        if h % oh == 0 and w % ow == 0:
+            raise ValueError(
+                f"resize {in_shape} -> {out_shape} has integer scale factors, for which OpenCV's "
+                f"INTER_AREA takes its fast path; pick a crop or screen size with a non-integer ratio"
+            )
+        self.rows = area_resize_table(h, oh)
+        self.cols = area_resize_table(w, ow)
+
+    def __call__(self, image):
+        """uint8[H, W] or uint8[H, W, C] -> uint8 resized."""
+        img = image.astype(jnp.float32)
+        col_index, col_weight = self.cols
+        row_index, row_weight = self.rows
+        # Horizontal: buf[:, d] = ((S[:, i0] * w0) + S[:, i1] * w1) + ...
+        # Each product must be rounded to float32 before it is added: XLA's CPU backend lets LLVM
+        # contract a multiply feeding an add into one fused multiply-add (rounded once), which flips
+        # ties. ``_rounded`` puts a select between them, which LLVM cannot contract across
+        # (optimization barriers and bitcasts do not survive fusion; this does).
+        buf = None
+        for j in range(col_index.shape[1]):
+            term = jnp.take(img, col_index[:, j], axis=1) * _bcast(col_weight[:, j], img.ndim, axis=1)
+            buf = _rounded(term) if buf is None else buf + _rounded(term)
+        # Vertical: out[d] = ((beta0 * buf[r0]) + beta1 * buf[r1]) + ...
+        out = None
+        for j in range(row_index.shape[1]):
+            term = _bcast(row_weight[:, j], img.ndim, axis=0) * jnp.take(buf, row_index[:, j], axis=0)
+            out = _rounded(term) if out is None else out + _rounded(term)
+        return jnp.clip(jnp.rint(out), 0, 255).astype(jnp.uint8)
+
+
+def _rounded(x):
+    """``x``, materialised as a float32 value (see ``AreaResize.__call__``)."""
+    return jnp.where(jnp.isnan(x), jnp.float32(0), x)
+
+
+def _bcast(v, ndim, axis):
+    shape = [1] * ndim
+    shape[axis] = v.shape[0]
+    return jnp.asarray(v).reshape(shape)
 
 
 @struct.dataclass
@@ -235,8 +294,7 @@ class AtariPreprocessing(Environment):
         self.crop = _check_crop(crop)
         top, bottom, left, right = self.crop
         width, height = self.screen_size  # cv2 order: (width, height)
-        self._w_rows = area_resize_weights(bottom - top, height)
-        self._w_cols = area_resize_weights(right - left, width)
+        self._resize = AreaResize((bottom - top, right - left), (height, width))
         self.num_actions = env.num_actions
         self.action_names = env.action_names
         self.observation_shape = (height, width) + (() if grayscale_obs else (3,))
@@ -261,7 +319,7 @@ class AtariPreprocessing(Environment):
 
     def _observation(self, pooled):
         top, bottom, left, right = self.crop
-        obs = area_resize(pooled[top:bottom, left:right], jnp.asarray(self._w_rows), jnp.asarray(self._w_cols))
+        obs = self._resize(pooled[top:bottom, left:right])
         return obs.astype(jnp.float32) / 255.0 if self.scale_obs else obs
 
     def check_params(self, params):

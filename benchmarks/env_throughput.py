@@ -1,0 +1,623 @@
+"""Agent steps/s of the DQN pipeline: jaxpong (vmap + lax.scan) against EnvPool and gymnasium.
+
+All in one run, on one machine, with the same settings: frame skip 4 (max-pool of the last two
+frames), 30 no-op starts, grayscale, 84x84 INTER_AREA resize, a stack of 4, no sticky actions, no
+episodic life, no reward clipping, a 108,000-frame (27,000-step) cap. One agent step is 4 emulator
+frames, so frames/s = 4 x steps/s.
+
+1. jaxpong ``PongDQN-v0`` (``jaxpong.make``: the paper's pipeline, 3 actions, playfield crop, reward
+   shaping) and ``AtariPreprocessing(AtariEnv(frameskip=1), noop_max=30)`` + ``FrameStackObservation
+   (4)`` with ``AtariParams(repeat_action_probability=0)`` (gymnasium's AtariPreprocessing defaults,
+   6 actions, no crop, no shaping), each under ``jaxpong.vector.VectorEnv(env, N)`` (same-step
+   auto-reset). One compiled call runs ``T`` agent steps in a ``jax.lax.scan``; uniform random
+   actions are drawn inside the scan from a PRNG key; every observation byte is consumed (a wrapping
+   uint32 sum of the whole ``uint8[N, 4, 84, 84]`` batch, behind an optimization barrier so the obs
+   is materialised as a consumer would receive it) and so is every reward (a float32 sum), both
+   accumulated in the carry and returned. The env state carries over from call to call, so episode
+   ends and their auto-resets happen inside the timed calls as they do in training.
+   Compile time (``jit(...).lower(...).compile()``) and the first call are reported separately;
+   then ``--repeats`` timed calls (``jax.block_until_ready``). steps/s is the BEST of the timed
+   calls; the median is printed beside it.
+2. EnvPool ``Pong-v5`` (``env_type="gymnasium"``, ``batch_size = num_envs`` = sync mode,
+   ``use_fire_reset=False`` as gymnasium has no fire reset) with the same settings, random actions
+   from numpy (drawn before the timed loop), a plain ``env.step(actions)`` loop. Same N list (and
+   always N = 8, the reference). Best (median) of ``--repeats`` runs after one warm-up run. If EnvPool
+   cannot be imported the script says why and goes on without it.
+3. gymnasium ``SyncVectorEnv`` of ``AtariPreprocessing(gym.make("PongNoFrameskip-v4"))`` +
+   ``FrameStackObservation(4)``, N = ``--gym-num-envs`` (default 8); ``--gym-async`` adds
+   ``AsyncVectorEnv``.
+
+Then (unless ``--no-profile``) a breakdown of where jaxpong's time goes, at one N
+(``--profile-num-envs``): each component of the step timed on its own in the same scan harness.
+
+Every timed run also reports ``cores`` (CPU time this process used / wall) and ``other`` (CPU
+time the rest of the machine used / wall, from /proc/stat): on a shared machine contention, not the
+code, is what makes runs differ.
+
+    PYTHONPATH=. python benchmarks/env_throughput.py            # full run
+    PYTHONPATH=. python benchmarks/env_throughput.py --quick    # smoke run, < 1 minute
+    PYTHONPATH=. python benchmarks/env_throughput.py --num-envs 8 256 --steps 128 --no-gym
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import platform
+import statistics
+import subprocess
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxpong
+from jaxpong import render
+from jaxpong.vector import VectorEnv
+from jaxpong.wrappers import AtariEnv, AtariParams, AtariPreprocessing, FrameStackObservation
+
+DEFAULT_NUM_ENVS = (8, 64, 256, 1024)
+FRAMES_PER_STEP = 4
+REFERENCE_N = 8
+BRIEF_ENVPOOL_REFERENCE = 4400.0  # EnvPool Pong-v5, 8 envs, steps/s, as quoted in the brief
+
+ENVPOOL_KWARGS = dict(
+    env_type="gymnasium",
+    frame_skip=4,
+    repeat_action_probability=0.0,
+    noop_max=30,
+    img_height=84,
+    img_width=84,
+    stack_num=4,
+    gray_scale=True,
+    episodic_life=False,
+    reward_clip=False,
+    use_fire_reset=False,
+    use_inter_area_resize=True,
+    max_episode_steps=27_000,
+)
+
+
+# --------------------------------------------------------------------------------------------------
+# timing helpers
+# --------------------------------------------------------------------------------------------------
+
+_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _busy_cpu_s() -> float:
+    """CPU-seconds all cores of the machine have been busy (from /proc/stat; 0 where unavailable)."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except OSError:
+        return 0.0
+    return (sum(v) - v[3] - v[4]) / _HZ  # minus idle and iowait
+
+
+def timed(fn):
+    """Run ``fn()``; return ``(wall_s, own_cores, other_cores, result)``."""
+    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), _busy_cpu_s()
+    out = fn()
+    wall = time.perf_counter() - t0
+    own = sum(os.times()[:2]) - own0
+    other = max(_busy_cpu_s() - busy0 - own, 0.0)
+    return wall, own / wall, other / wall, out
+
+
+def summarize(steps: int, runs) -> dict:
+    walls = [r[0] for r in runs]
+    return {
+        "sps_best": steps / min(walls),
+        "sps_median": steps / statistics.median(walls),
+        "own_cores": statistics.mean(r[1] for r in runs),
+        "other_cores": statistics.mean(r[2] for r in runs),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# jaxpong
+# --------------------------------------------------------------------------------------------------
+
+
+def jax_envs():
+    """name -> (env, params) of the two jaxpong pipelines."""
+    dqn, dqn_params = jaxpong.make("PongDQN-v0")
+    gym_like = FrameStackObservation(AtariPreprocessing(AtariEnv(frameskip=1), noop_max=30), 4)
+    return {
+        "PongDQN-v0": (dqn, dqn_params),
+        "AtariPrep+Stack4": (gym_like, AtariParams(repeat_action_probability=0.0)),
+    }
+
+
+def make_vector_rollout(env, params, num_envs: int, num_steps: int):
+    """``rollout(key, state) -> (state, obs_checksum, reward_sum, episodes)``: ``num_steps`` agent
+    steps of ``VectorEnv(env, num_envs)`` in one ``lax.scan``."""
+    venv = VectorEnv(env, num_envs)
+
+    def body(carry, _):
+        key, state, obs_sum, reward_sum, episodes = carry
+        key, k_act, k_step = jax.random.split(key, 3)
+        actions = jax.random.randint(k_act, (num_envs,), 0, env.num_actions, dtype=jnp.int32)
+        obs, state, reward, terminated, truncated, info = venv.transition(k_step, state, actions, params)
+        obs = jax.lax.optimization_barrier(obs)  # materialise the batch a learner would receive
+        obs_sum = obs_sum + jnp.sum(obs, dtype=jnp.uint32)
+        reward_sum = reward_sum + jnp.sum(reward)
+        episodes = episodes + jnp.sum(info["done"], dtype=jnp.int32)
+        return (key, state, obs_sum, reward_sum, episodes), None
+
+    def rollout(key, state):
+        carry = (key, state, jnp.uint32(0), jnp.float32(0), jnp.int32(0))
+        (_, state, obs_sum, reward_sum, episodes), _ = jax.lax.scan(body, carry, None, length=num_steps)
+        return state, obs_sum, reward_sum, episodes
+
+    return venv, rollout
+
+
+def bench_jax(env, params, num_envs: int, num_steps: int, repeats: int, seed: int = 0) -> dict:
+    venv, rollout = make_vector_rollout(env, params, num_envs, num_steps)
+    _, state = jax.block_until_ready(jax.jit(venv.initial)(jax.random.key(seed), params))
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(rollout, donate_argnums=1).lower(jax.random.key(0), state).compile()
+    compile_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    state, *_ = jax.block_until_ready(compiled(jax.random.key(seed + 1), state))
+    first_s = time.perf_counter() - t0
+
+    runs, episodes, checksum = [], 0, 0
+    for r in range(repeats):
+        key = jax.random.key(seed + 2 + r)
+        run = timed(lambda: jax.block_until_ready(compiled(key, state)))
+        state, obs_sum, reward_sum, eps = run[3]
+        episodes += int(eps)
+        checksum = (checksum + int(obs_sum)) & 0xFFFFFFFF
+        runs.append(run)
+    res = summarize(num_envs * num_steps, runs)
+    res.update(num_envs=num_envs, steps_per_env=num_steps, compile_s=compile_s, first_s=first_s,
+               episodes=episodes, checksum=checksum, reward_sum=float(reward_sum))
+    return res
+
+
+def default_steps(num_envs: int, total: int, cap: int = 256) -> int:
+    """Agent steps per env per call: ``cap`` (256), fewer for large N so that one call runs about
+    ``total`` steps in all (at least 16 per env)."""
+    return max(min(cap, total // num_envs), 16)
+
+
+# --------------------------------------------------------------------------------------------------
+# EnvPool
+# --------------------------------------------------------------------------------------------------
+
+
+def import_envpool():
+    """``(module, None)`` or ``(None, reason)``."""
+    try:
+        import envpool  # noqa: F401
+    except Exception as e:  # ImportError, or a broken binary (OSError, RuntimeError...)
+        reason = f"{type(e).__name__}: {e}"
+        if isinstance(e, ModuleNotFoundError):
+            reason += (" (pip install envpool; note envpool 1.2.6+ requires Python >= 3.12, "
+                       "1.2.5 is the last release with cp311 wheels)")
+        return None, reason
+    return envpool, None
+
+
+def bench_envpool(envpool, num_envs: int, num_steps: int, repeats: int, num_threads: int, seed: int = 0):
+    env = envpool.make("Pong-v5", num_envs=num_envs, batch_size=num_envs, num_threads=num_threads,
+                       seed=seed, **ENVPOOL_KWARGS)
+    obs, _ = env.reset()
+    assert obs.shape == (num_envs, 4, 84, 84) and obs.dtype == np.uint8, (obs.shape, obs.dtype)
+    n_act = int(env.action_space.n)
+    rng = np.random.default_rng(seed)
+    stats = {"episodes": 0, "reward": 0.0, "checksum": 0}
+
+    def run():
+        actions = rng.integers(0, n_act, size=(num_steps, num_envs), dtype=np.int32)
+
+        def loop():
+            episodes, reward = 0, 0.0
+            for a in actions:
+                obs, r, terminated, truncated, _ = env.step(a)
+                reward += float(r.sum())
+                episodes += int(np.count_nonzero(terminated | truncated))
+            return episodes, reward, int(obs[:, -1].sum())  # obs is host memory already: touch the last
+
+        return timed(loop)
+
+    run()  # warm-up: threads started, buffers allocated
+    runs = [run() for _ in range(repeats)]
+    for r in runs:
+        stats["episodes"] += r[3][0]
+        stats["reward"] += r[3][1]
+    env.close()
+    res = summarize(num_envs * num_steps, runs)
+    res.update(stats, num_envs=num_envs, steps_per_env=num_steps, num_threads=num_threads)
+    return res
+
+
+# --------------------------------------------------------------------------------------------------
+# gymnasium
+# --------------------------------------------------------------------------------------------------
+
+
+def _gym_factory():
+    import gymnasium as gym
+    import ale_py
+    from gymnasium.wrappers import AtariPreprocessing as GymAtariPreprocessing
+    from gymnasium.wrappers import FrameStackObservation as GymFrameStack
+
+    gym.register_envs(ale_py)
+    # PongNoFrameskip-v4: frameskip 1, repeat_action_probability 0; AtariPreprocessing's defaults:
+    # noop_max 30, frame_skip 4 (max of the last 2), 84x84, grayscale, INTER_AREA.
+    return GymFrameStack(GymAtariPreprocessing(gym.make("PongNoFrameskip-v4"), noop_max=30), 4)
+
+
+def bench_gym(num_envs: int, num_steps: int, repeats: int, asynchronous: bool, seed: int = 0):
+    import gymnasium as gym
+
+    cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
+    env = cls([_gym_factory] * num_envs)
+    env.reset(seed=seed)
+    n_act = int(env.single_action_space.n)
+    rng = np.random.default_rng(seed)
+
+    def run():
+        actions = rng.integers(0, n_act, size=(num_steps, num_envs))
+
+        def loop():
+            episodes = 0
+            for a in actions:
+                obs, r, terminated, truncated, _ = env.step(a)
+                episodes += int(np.count_nonzero(terminated | truncated))
+            return episodes
+
+        return timed(loop)
+
+    run()
+    runs = [run() for _ in range(repeats)]
+    env.close()
+    res = summarize(num_envs * num_steps, runs)
+    res.update(num_envs=num_envs, steps_per_env=num_steps, episodes=sum(r[3] for r in runs))
+    return res
+
+
+# --------------------------------------------------------------------------------------------------
+# profile: where a jaxpong step's time goes
+# --------------------------------------------------------------------------------------------------
+
+
+def _scan_harness(step, init, num_steps: int):
+    """jit(``run(key, carry)``): ``num_steps`` iterations of ``carry, out = step(key_i, carry, i)``,
+    every output summed into a uint32 / float32 checksum."""
+
+    def run(key, carry):
+        def body(c, i):
+            key, carry, acc = c
+            key, sub = jax.random.split(key)
+            carry, out = step(sub, carry, i)
+            out = jax.lax.optimization_barrier(out)
+            for leaf in jax.tree_util.tree_leaves(out):
+                acc = acc + (jnp.sum(leaf, dtype=jnp.uint32) if leaf.dtype == jnp.uint8
+                             else jnp.sum(leaf).astype(jnp.uint32))
+            return (key, carry, acc), None
+
+        (key, carry, acc), _ = jax.lax.scan(body, (key, carry, jnp.uint32(0)), jnp.arange(num_steps))
+        return carry, acc
+
+    return jax.jit(run, donate_argnums=1), init
+
+
+def _time_component(step, init, num_envs: int, num_steps: int, repeats: int) -> dict:
+    run, carry = _scan_harness(step, init, num_steps)
+    t0 = time.perf_counter()
+    compiled = run.lower(jax.random.key(0), carry).compile()
+    compile_s = time.perf_counter() - t0
+    carry, _ = jax.block_until_ready(compiled(jax.random.key(1), carry))
+    walls = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        carry, _ = jax.block_until_ready(compiled(jax.random.key(2 + r), carry))
+        walls.append(time.perf_counter() - t0)
+    best = min(walls)
+    return {"us_per_step": best / (num_envs * num_steps) * 1e6, "compile_s": compile_s,
+            "sps": num_envs * num_steps / best}
+
+
+def profile_components(num_envs: int, num_steps: int, repeats: int):
+    """Rows ``(name, description, result)``: the pieces of a PongDQN-v0 agent step, each timed alone
+    (vmapped over ``num_envs``, ``num_steps`` per call), per env-step in microseconds."""
+    dqn, params = jaxpong.make("PongDQN-v0")
+    stack_env = dqn  # FrameStackObservation
+    shaping = stack_env.env  # RewardShaping
+    subset = shaping.env  # ActionSubset
+    prep = subset.env  # AtariPreprocessing (with crop)
+    atari = prep.env  # AtariEnv(frameskip=1)
+    gym_like, gym_params = jax_envs()["AtariPrep+Stack4"]
+    top, bottom, left, right = prep.crop
+    n = num_envs
+    v = jax.vmap
+    keys_of = lambda k: jax.random.split(k, n)  # noqa: E731
+
+    _, inner0 = jax.jit(v(lambda k: prep.initial(k, params)))(keys_of(jax.random.key(3)))
+    games0 = jax.tree_util.tree_map(lambda x: x, inner0.inner.game)
+    atari0 = inner0.inner
+    frames0 = jax.jit(v(render.render_grayscale))(games0)
+    rows = []
+
+    def actions(key, k=6):
+        return jax.random.randint(key, (n,), 0, k, dtype=jnp.int32)
+
+    # 1. game logic: 4 emulator frames per agent step, nothing drawn.
+    def logic(key, st, i):
+        k_a, k_s = jax.random.split(key)
+        a = actions(k_a)
+
+        def four(s, a, k):
+            for kk in jax.random.split(k, FRAMES_PER_STEP):
+                s, *_ = atari.step_state(kk, s, a, params)
+            return s
+
+        st = v(four)(st, a, keys_of(k_s))
+        return st, st.game.player_y + st.game.ball_x
+
+    rows.append(("logic x4", "4 frames of game logic (AtariEnv.step_state), no drawing",
+                 _time_component(logic, atari0, n, num_steps, repeats)))
+
+    # 2. grayscale render of one / two frames (states perturbed every step so nothing is hoisted).
+    def perturb(games, i):
+        return games.replace(ball_y=(games.ball_y + i) % 200, player_y=(games.player_y + i) % 200)
+
+    def render1(key, games, i):
+        return games, v(render.render_grayscale)(perturb(games, i))
+
+    def render2_pool(key, games, i):
+        a = v(render.render_grayscale)(perturb(games, i))
+        b = v(render.render_grayscale)(perturb(games, i + 1))
+        return games, jnp.maximum(a, b)
+
+    rows.append(("render gray x1", "render_grayscale of one 210x160 frame",
+                 _time_component(render1, games0, n, num_steps, repeats)))
+    rows.append(("render gray x2 + max", "2 renders + max-pool (what a frame-skip-4 step needs)",
+                 _time_component(render2_pool, games0, n, num_steps, repeats)))
+
+    # 3. resize: crop + INTER_AREA 160x160 -> 84x84 (PongDQN) and 210x160 -> 84x84 (gymnasium's).
+    def resize_crop(key, frames, i):
+        f = frames ^ (i & 1).astype(jnp.uint8)
+        return frames, v(lambda x: prep._observation(x))(f)
+
+    gym_prep = gym_like.env
+
+    def resize_full(key, frames, i):
+        f = frames ^ (i & 1).astype(jnp.uint8)
+        return frames, v(lambda x: gym_prep._observation(x))(f)
+
+    rows.append((f"resize {bottom - top}x{right - left}->84", "crop + AtariPreprocessing._observation",
+                 _time_component(resize_crop, frames0, n, num_steps, repeats)))
+    rows.append(("resize 210x160->84", "AtariPreprocessing._observation, no crop",
+                 _time_component(resize_full, frames0, n, num_steps, repeats)))
+
+    # 4. frame stack: shift the (4, 84, 84) stack and append a frame.
+    stack0 = jnp.zeros((n, 4, 84, 84), jnp.uint8)
+
+    def stack_shift(key, stack, i):
+        new = (stack[:, -1] + jnp.uint8(1))[:, None]
+        stack = jnp.concatenate([stack[:, 1:], new], axis=1)
+        return stack, stack
+
+    rows.append(("frame stack", "concatenate(stack[1:], obs)", _time_component(stack_shift, stack0, n,
+                                                                               num_steps, repeats)))
+
+    # 5. whole transitions, inner to outer, no auto-reset (episodes that end stay frozen).
+    def transition_of(e, k_actions):
+        def step(key, st, i):
+            k_a, k_s = jax.random.split(key)
+            obs, st, r, *_ = v(e.transition, in_axes=(0, 0, 0, None))(keys_of(k_s), st, actions(k_a, k_actions),
+                                                                      params)
+            return st, (obs, r)
+
+        return step
+
+    _, prep_state = jax.jit(v(lambda k: prep.initial(k, params)))(keys_of(jax.random.key(4)))
+    rows.append(("AtariPreprocessing.transition", "crop, no stack/shaping (6 actions)",
+                 _time_component(transition_of(prep, 6), prep_state, n, num_steps, repeats)))
+    _, dqn_state = jax.jit(v(lambda k: dqn.initial(k, params)))(keys_of(jax.random.key(5)))
+    rows.append(("PongDQN-v0 .transition", "+ action subset, shaping, stack; no auto-reset",
+                 _time_component(transition_of(dqn, 3), dqn_state, n, num_steps, repeats)))
+
+    # 6. VectorEnv: the full step with same-step auto-reset (the headline), and one reset of all N.
+    venv = VectorEnv(dqn, n)
+    _, vstate = jax.jit(venv.initial)(jax.random.key(6), params)
+
+    def vector_step(key, st, i):
+        k_a, k_s = jax.random.split(key)
+        obs, st, r, *_ = venv.transition(k_s, st, actions(k_a, 3), params)
+        return st, (obs, r)
+
+    rows.append(("VectorEnv(PongDQN).transition", "+ same-step auto-reset (headline pipeline)",
+                 _time_component(vector_step, vstate, n, num_steps, repeats)))
+
+    def reset_all(key, st, i):
+        obs, _ = venv._reset_all(key, params)
+        return st, obs
+
+    rows.append(("VectorEnv._reset_all", "one reset of all N envs (1..30 no-ops), under the "
+                 "cond taken on any done", _time_component(reset_all, jnp.int32(0), n,
+                                                          max(num_steps // 8, 4), repeats)))
+    return rows
+
+
+# --------------------------------------------------------------------------------------------------
+# report
+# --------------------------------------------------------------------------------------------------
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def git_rev() -> str:
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        out = subprocess.run(["git", "-C", root, "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=10)
+        rev = out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        rev = "unknown"
+    digest = hashlib.sha256()
+    for name in ("wrappers.py", "render.py", "vector.py", "game.py", "env.py"):
+        try:
+            with open(os.path.join(root, "jaxpong", name), "rb") as f:
+                digest.update(f.read())
+        except OSError:
+            pass
+    return f"{rev} (jaxpong/*.py sha256 {digest.hexdigest()[:12]})"
+
+
+def _ratio(x, ref):
+    return f"{x / ref:7.2f}" if ref else f"{'-':>7}"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--num-envs", type=int, nargs="+", default=None,
+                    help=f"batch sizes N for jaxpong and EnvPool (default {' '.join(map(str, DEFAULT_NUM_ENVS))})")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="jaxpong agent steps per env per compiled call (scan length T); default 256, "
+                         "fewer for large N so a call is about --total-steps steps (at least 16)")
+    ap.add_argument("--total-steps", type=int, default=65536,
+                    help="jaxpong steps per call summed over envs, when --steps is not given (default 65536)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed calls / runs per configuration (default 3)")
+    ap.add_argument("--envpool-total-steps", type=int, default=16384,
+                    help="EnvPool steps per timed run summed over envs (default 16384, at least 64 per env)")
+    ap.add_argument("--envpool-threads", type=int, default=None,
+                    help="EnvPool num_threads (default min(N, nproc))")
+    ap.add_argument("--gym-num-envs", type=int, nargs="+", default=[8], help="gymnasium vector env sizes (default 8)")
+    ap.add_argument("--gym-steps", type=int, default=300, help="gymnasium steps per env per timed run (default 300)")
+    ap.add_argument("--gym-async", action="store_true", help="also gymnasium AsyncVectorEnv")
+    ap.add_argument("--profile-num-envs", type=int, default=256, help="N of the component breakdown (default 256)")
+    ap.add_argument("--profile-steps", type=int, default=64, help="steps per call in the breakdown (default 64)")
+    ap.add_argument("--no-jax", action="store_true")
+    ap.add_argument("--no-envpool", action="store_true")
+    ap.add_argument("--no-gym", action="store_true")
+    ap.add_argument("--no-profile", action="store_true", help="skip the component breakdown")
+    ap.add_argument("--only", choices=list(jax_envs()), default=None, help="one jaxpong env only")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run (< 1 minute): N = 8, 64; 32 steps per call; 2 repeats; short "
+                         "EnvPool/gymnasium runs; no profile")
+    args = ap.parse_args(argv)
+
+    if args.quick:
+        num_envs = args.num_envs or [8, 64]
+        args.steps = args.steps or 32
+        args.repeats = min(args.repeats, 2)
+        args.envpool_total_steps = min(args.envpool_total_steps, 2048)
+        args.gym_steps = min(args.gym_steps, 40)
+        args.no_profile = True
+    else:
+        num_envs = args.num_envs or list(DEFAULT_NUM_ENVS)
+    if min(num_envs) < 1 or args.repeats < 1 or (args.steps is not None and args.steps < 1):
+        ap.error("--num-envs, --steps and --repeats must be >= 1")
+
+    nproc = os.cpu_count() or 1
+    dev = jax.devices()[0]
+    print(f"jaxpong {git_rev()}")
+    print(f"jax {jax.__version__} on {dev.platform} ({dev.device_kind}) | nproc {nproc} | CPU {cpu_model()} | "
+          f"numpy {np.__version__}")
+    print("steps/s = agent steps/s summed over envs (best of the timed runs, median in brackets); "
+          f"frames/s = {FRAMES_PER_STEP} x steps/s; 'cores' = CPU cores this process used, 'other' = cores "
+          "other processes kept busy meanwhile (contention)")
+
+    # ---- EnvPool -------------------------------------------------------------------------------
+    envpool_res = {}
+    if not args.no_envpool:
+        envpool, why = import_envpool()
+        print()
+        if envpool is None:
+            print(f"EnvPool unavailable: {why}")
+        else:
+            print(f"EnvPool {envpool.__version__} Pong-v5, sync (batch_size = num_envs), {ENVPOOL_KWARGS}")
+            for n in sorted(set(num_envs) | {REFERENCE_N}):
+                threads = args.envpool_threads or min(n, nproc)
+                steps = max(args.envpool_total_steps // n, 64 if not args.quick else 16)
+                try:
+                    envpool_res[n] = bench_envpool(envpool, n, steps, args.repeats, threads)
+                except Exception as e:  # a broken binary on this machine: say so, go on
+                    print(f"  N={n}: EnvPool failed: {type(e).__name__}: {e}")
+                    continue
+                x = envpool_res[n]
+                print(f"  N={n:>5} threads={threads:>2} steps/env={steps:>5}: {x['sps_best']:>9.0f} steps/s "
+                      f"({x['sps_median']:.0f})  {FRAMES_PER_STEP * x['sps_best']:>9.0f} frames/s  "
+                      f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}  episodes {x['episodes']}",
+                      flush=True)
+    ref8 = envpool_res.get(REFERENCE_N, {}).get("sps_best")
+
+    # ---- gymnasium -----------------------------------------------------------------------------
+    if not args.no_gym:
+        import gymnasium
+        import ale_py
+
+        print()
+        print(f"gymnasium {gymnasium.__version__} (ale-py {ale_py.__version__}) vector env of "
+              f"AtariPreprocessing(PongNoFrameskip-v4) + FrameStackObservation(4), {args.gym_steps} steps/env/run")
+        for asynchronous in ([False, True] if args.gym_async else [False]):
+            for n in args.gym_num_envs:
+                x = bench_gym(n, args.gym_steps, args.repeats, asynchronous)
+                name = "AsyncVectorEnv" if asynchronous else "SyncVectorEnv"
+                ep = envpool_res.get(n, {}).get("sps_best")
+                print(f"  {name:<14} N={n:>3}: {x['sps_best']:>8.0f} steps/s ({x['sps_median']:.0f})  "
+                      f"{FRAMES_PER_STEP * x['sps_best']:>8.0f} frames/s  x EnvPool@N {_ratio(x['sps_best'], ep)}  "
+                      f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}", flush=True)
+
+    # ---- jaxpong -------------------------------------------------------------------------------
+    if not args.no_jax:
+        print()
+        print(f"jaxpong, VectorEnv(env, N) (same-step auto-reset) inside lax.scan, T steps per call, "
+              f"{args.repeats} timed calls; x EP@N = vs EnvPool at the same N, x EP@8 = vs EnvPool at N=8 "
+              f"(measured in this run), x 4400 = vs the brief's EnvPool reference (4,400 steps/s)")
+        header = (f"{'env':<17} | {'N':>5} | {'T':>4} | {'steps/s':>9} | {'(median)':>9} | {'frames/s':>9} | "
+                  f"{'x EP@N':>7} | {'x EP@8':>7} | {'x 4400':>7} | {'compile s':>9} | {'1st call s':>10} | "
+                  f"{'cores':>5} | {'other':>5} | {'episodes':>8}")
+        print(header)
+        print("-" * len(header))
+        for name, (env, params) in jax_envs().items():
+            if args.only and name != args.only:
+                continue
+            for n in num_envs:
+                t = args.steps or default_steps(n, args.total_steps)
+                x = bench_jax(env, params, n, t, args.repeats)
+                ep = envpool_res.get(n, {}).get("sps_best")
+                print(f"{name:<17} | {n:>5} | {t:>4} | {x['sps_best']:>9.0f} | {x['sps_median']:>9.0f} | "
+                      f"{FRAMES_PER_STEP * x['sps_best']:>9.0f} | {_ratio(x['sps_best'], ep)} | "
+                      f"{_ratio(x['sps_best'], ref8)} | {_ratio(x['sps_best'], BRIEF_ENVPOOL_REFERENCE)} | "
+                      f"{x['compile_s']:>9.2f} | {x['first_s']:>10.2f} | {x['own_cores']:>5.2f} | "
+                      f"{x['other_cores']:>5.2f} | {x['episodes']:>8}", flush=True)
+
+    # ---- profile -------------------------------------------------------------------------------
+    if not args.no_profile:
+        n, t = args.profile_num_envs, args.profile_steps
+        print()
+        print(f"Where a PongDQN-v0 step's time goes: each component alone, vmap N={n}, {t} steps per call, "
+              f"best of {args.repeats}; us/step = microseconds per env-step (per env per agent step)")
+        rows = profile_components(n, t, args.repeats)
+        total = next(r for name, _, r in rows if name.startswith("VectorEnv(PongDQN)"))["us_per_step"]
+        header = f"{'component':<32} | {'us/step':>8} | {'% of step':>9} | {'alone: steps/s':>14} | description"
+        print(header)
+        print("-" * len(header))
+        for name, desc, r in rows:
+            print(f"{name:<32} | {r['us_per_step']:>8.2f} | {100 * r['us_per_step'] / total:>8.0f}% | "
+                  f"{r['sps']:>14.0f} | {desc}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
