@@ -6,14 +6,17 @@ For each batch size N the env is ``vmap``-ed over N games inside one ``jax.lax.s
 * the full ``jaxpong.env.step`` (game logic + the ``uint8[210, 160, 3]`` RGB render);
 * envs whose episode ended (terminated or truncated) are reset to ``initial_state()`` with
   ``jnp.where`` on the state tree;
-* every obs pixel is consumed: the sum of each frame's obs (as int32, wrapping) is added to a
-  checksum in the carry, so XLA cannot drop the rendering. Obs are never stacked in the scan output
-  (4096 envs x 210x160x3 bytes is 413 MB per frame step).
+* every obs pixel is consumed: the frames go through ``lax.optimization_barrier`` (so they are
+  materialised as the uint8 array ``env.step`` returns, and the consumer is not fused into the
+  renderer), then the sum of the whole batch (as int32, wrapping) is added to a checksum in the
+  carry, so XLA cannot drop the rendering. Obs are never stacked in the scan output (4096 envs x
+  210x160x3 bytes is 413 MB per frame step).
 
 Compile time (``jit(...).lower(...).compile()``) is reported separately, and so is the first call
 (first execution of the compiled rollout). The steady state is then ``--repeats`` timed calls
-(``jax.block_until_ready``): frames/s is the best of them, the median is printed beside it. The CPU
-time other processes used during the timed calls is printed too (``other``, in cores), because on a
+(``jax.block_until_ready``), plus up to ``--max-extra-runs`` more while the fastest one was
+contended: frames/s is the best of them, the median is printed beside it. The CPU time this process
+and other processes used during the best call is printed too (``cores``, ``other``), because on a
 shared machine contention, not the code, is what makes runs differ.
 
 In the same run ALE's single-env speed is measured as the reference: gymnasium ``ALE/Pong-v5`` with
@@ -92,8 +95,8 @@ def make_rollout(num_envs: int, num_frames: int, params, render: bool = True):
 
 
 def default_frames(num_envs: int, total: int) -> int:
-    """Frames per env so that each N steps about ``total`` frames in all (at least 8 per env)."""
-    return max(total // num_envs, 8)
+    """Frames per env so that each N steps about ``total`` frames in all (at least 4 per env)."""
+    return max(total // num_envs, 4)
 
 
 _HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -123,17 +126,36 @@ def timed(fn):
     return wall, own / wall, other / wall
 
 
+# A run is "clean" when other processes kept fewer than this many cores busy during it.
+CLEAN_OTHER_CORES = 0.25
+
+
+def repeat_runs(run_once, repeats: int, max_extra: int):
+    """``repeats`` timed runs of ``run_once() -> timed(...)``, then up to ``max_extra`` more while the
+    fastest run so far was not clean (another process took CPU during it)."""
+    runs = [run_once() for _ in range(repeats)]
+    for _ in range(max_extra):
+        if min(runs)[2] < CLEAN_OTHER_CORES:
+            break
+        runs.append(run_once())
+    return runs
+
+
 def summarize(frames: int, runs):
+    """frames/s of the best and the median run; cores used (own, other) during the best run."""
     walls = [w for w, _, _ in runs]
+    _, own, other = min(runs)
     return {
+        "runs": len(runs),
         "fps_best": frames / min(walls),
         "fps_median": frames / statistics.median(walls),
-        "own_cores": statistics.mean(o for _, o, _ in runs),
-        "other_cores": statistics.mean(x for _, _, x in runs),
+        "own_cores": own,
+        "other_cores": other,
     }
 
 
-def bench_jax(num_envs: int, num_frames: int, repeats: int, params, render: bool = True):
+def bench_jax(num_envs: int, num_frames: int, repeats: int, max_extra: int, params,
+              render: bool = True):
     rollout = make_rollout(num_envs, num_frames, params, render)
     t0 = time.perf_counter()
     compiled = jax.jit(rollout).lower(jax.random.key(0)).compile()
@@ -143,11 +165,14 @@ def bench_jax(num_envs: int, num_frames: int, repeats: int, params, render: bool
     jax.block_until_ready(compiled(jax.random.key(1)))  # warm-up (first execution, allocations)
     first_s = time.perf_counter() - t0
 
-    runs, episodes, results = [], 0, []
-    for r in range(repeats):
-        key = jax.random.key(2 + r)
-        runs.append(timed(lambda: results.append(jax.block_until_ready(compiled(key)))))
-        episodes += int(results[-1][1])
+    results = []
+
+    def run_once():
+        key = jax.random.key(2 + len(results))
+        return timed(lambda: results.append(jax.block_until_ready(compiled(key))))
+
+    runs = repeat_runs(run_once, repeats, max_extra)
+    episodes = sum(int(ep) for _, ep in results)
     res = summarize(num_envs * num_frames, runs)
     res.update(num_envs=num_envs, frames_per_env=num_frames, compile_s=compile_s,
                first_s=first_s, episodes=episodes, checksum=int(results[-1][0]))
@@ -170,7 +195,7 @@ def _make_ale_env(seed: int):
     return e
 
 
-def bench_ale_gym(num_frames: int, repeats: int, seed: int = 0):
+def bench_ale_gym(num_frames: int, repeats: int, max_extra: int, seed: int = 0):
     """gymnasium ``ALE/Pong-v5`` (frameskip 1, no sticky actions), uniform random actions."""
     e = _make_ale_env(seed)
     rng = np.random.default_rng(seed)
@@ -191,12 +216,12 @@ def bench_ale_gym(num_frames: int, repeats: int, seed: int = 0):
         return timed(loop)
 
     run()  # warm-up
-    runs = [run() for _ in range(repeats)]
+    runs = repeat_runs(run, repeats, max_extra)
     e.close()
     return summarize(num_frames, runs)
 
 
-def bench_ale_raw(num_frames: int, repeats: int, seed: int = 0):
+def bench_ale_raw(num_frames: int, repeats: int, max_extra: int, seed: int = 0):
     """Bare ``ale.act(a)`` + ``ale.getScreenRGB(buf)`` loop on the same emulator, reset on game over."""
     e = _make_ale_env(seed)
     ale = e.unwrapped.ale
@@ -218,7 +243,7 @@ def bench_ale_raw(num_frames: int, repeats: int, seed: int = 0):
         return timed(loop)
 
     run()  # warm-up
-    runs = [run() for _ in range(repeats)]
+    runs = repeat_runs(run, repeats, max_extra)
     e.close()
     return summarize(num_frames, runs)
 
@@ -254,13 +279,18 @@ def main(argv=None):
                     help=f"batch sizes N (default: {' '.join(map(str, DEFAULT_NUM_ENVS))})")
     ap.add_argument("--frames", type=int, default=None,
                     help="frames per env per timed call, for every N "
-                         "(default: --total-frames / N, at least 8)")
-    ap.add_argument("--total-frames", type=int, default=32768,
+                         "(default: --total-frames / N, at least 4)")
+    ap.add_argument("--total-frames", type=int, default=16384,
                     help="frames per timed call summed over the N envs, when --frames is not given "
-                         "(default 32768)")
-    ap.add_argument("--repeats", type=int, default=5, help="timed calls per N (default 5)")
-    ap.add_argument("--ale-frames", type=int, default=20000,
-                    help="frames per timed ALE run (default 20000)")
+                         "(default 16384)")
+    ap.add_argument("--repeats", type=int, default=7,
+                    help="timed calls per N and per ALE loop (default 7; frames/s is the best: "
+                         "many short calls make it likely one runs without contention)")
+    ap.add_argument("--max-extra-runs", type=int, default=None,
+                    help="extra timed calls allowed while the fastest one was contended "
+                         f"(other processes >= {CLEAN_OTHER_CORES} cores; default 2 x --repeats)")
+    ap.add_argument("--ale-frames", type=int, default=10000,
+                    help="frames per timed ALE run (default 10000)")
     ap.add_argument("--no-ale", action="store_true", help="skip the ALE reference")
     ap.add_argument("--no-render", action="store_true",
                     help="game logic only (env.step_state, no frame drawn): shows what rendering "
@@ -274,8 +304,11 @@ def main(argv=None):
         args.total_frames = min(args.total_frames, 2048)
         args.repeats = min(args.repeats, 2)
         args.ale_frames = min(args.ale_frames, 2000)
+        args.max_extra_runs = 0 if args.max_extra_runs is None else args.max_extra_runs
     else:
         num_envs = args.num_envs or list(DEFAULT_NUM_ENVS)
+    if args.max_extra_runs is None:
+        args.max_extra_runs = 2 * args.repeats
     if min(num_envs) < 1 or (args.frames is not None and args.frames < 1) or args.repeats < 1:
         ap.error("--num-envs, --frames and --repeats must be >= 1")
 
@@ -283,41 +316,42 @@ def main(argv=None):
     dev = jax.devices()[0]
     print(f"jaxpong {git_rev()} | jax {jax.__version__} on {dev.platform} ({dev.device_kind}) | "
           f"nproc {os.cpu_count()} | CPU {cpu_model()}")
-    print("frames/s: best of the timed runs (median in brackets); 'cores' = CPU cores this process "
-          "used, 'other' = cores other processes kept busy (contention), both averaged over the "
-          "timed runs")
+    print("frames/s: best of the timed runs (median in brackets); during the best run, 'cores' = "
+          "CPU cores this process used, 'other' = cores other processes kept busy (contention)")
 
     ale_fps = None
     if not args.no_ale:
         import ale_py
 
-        g = bench_ale_gym(args.ale_frames, args.repeats)
-        r = bench_ale_raw(args.ale_frames, args.repeats)
+        g = bench_ale_gym(args.ale_frames, args.repeats, args.max_extra_runs)
+        r = bench_ale_raw(args.ale_frames, args.repeats, args.max_extra_runs)
         ale_fps = g["fps_best"]
         print()
         print(f"ALE single env (ale-py {ale_py.__version__}), {args.ale_frames} random-action frames "
-              f"x {args.repeats} runs, RGB frame every frame:")
+              f"per timed run, RGB frame every frame:")
         for name, x in (("gymnasium ALE/Pong-v5, frameskip=1, rap=0", g),
                         ("raw ale.act + getScreenRGB loop", r)):
             print(f"  {name:<42} {x['fps_best']:>8.0f} frames/s ({x['fps_median']:.0f})  "
-                  f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}")
+                  f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}  runs {x['runs']}")
 
     print()
     what = "env.step_state (NO render)" if args.no_render else "env.step (RGB obs every frame)"
     print(f"jaxpong {what}, vmap over N envs inside lax.scan, "
-          f"{args.repeats} timed calls per N; x ALE = vs gymnasium ALE single env (best vs best)")
+          f"'runs' timed calls per N; x ALE = vs gymnasium ALE single env (best vs best)")
     header = (f"{'N envs':>6} | {'frames/env':>10} | {'frames/s':>9} | {'(median)':>9} | "
               f"{'x ALE':>6} | {'compile s':>9} | {'1st call s':>10} | {'cores':>5} | {'other':>5} | "
-              f"{'episodes':>8}")
+              f"{'runs':>4} | {'episodes':>8}")
     print(header)
     print("-" * len(header))
     for n in num_envs:
         frames = args.frames or default_frames(n, args.total_frames)
-        x = bench_jax(n, frames, args.repeats, params, render=not args.no_render)
+        x = bench_jax(n, frames, args.repeats, args.max_extra_runs, params,
+                      render=not args.no_render)
         ratio = f"{x['fps_best'] / ale_fps:6.2f}" if ale_fps else f"{'-':>6}"
         print(f"{n:>6} | {frames:>10} | {x['fps_best']:>9.0f} | {x['fps_median']:>9.0f} | "
               f"{ratio} | {x['compile_s']:>9.2f} | {x['first_s']:>10.2f} | "
-              f"{x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | {x['episodes']:>8}", flush=True)
+              f"{x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | {x['runs']:>4} | {x['episodes']:>8}",
+              flush=True)
 
 
 if __name__ == "__main__":

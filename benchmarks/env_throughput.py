@@ -11,7 +11,7 @@ frames, so frames/s = 4 x steps/s.
    6 actions, no crop, no shaping), each under ``jaxpong.vector.VectorEnv(env, N)`` (same-step
    auto-reset). One compiled call runs ``T`` agent steps in a ``jax.lax.scan``; uniform random
    actions are drawn inside the scan from a PRNG key; every observation byte is consumed (a wrapping
-   uint32 sum of the whole ``uint8[N, 4, 84, 84]`` batch, behind an optimization barrier so the obs
+   uint32 sum of the whole ``uint8[N, 4, 84, 84]`` batch read as 32-bit words, behind an optimization barrier so the obs
    is materialised as a consumer would receive it) and so is every reward (a float32 sum), both
    accumulated in the carry and returned. The env state carries over from call to call, so episode
    ends and their auto-resets happen inside the timed calls as they do in training.
@@ -132,6 +132,18 @@ def jax_envs():
     }
 
 
+def checksum(x):
+    """Wrapping uint32 sum over every byte of a uint8 array, read as little-endian 32-bit words
+    (a bitcast, so no per-byte widening: ~4x cheaper on CPU than ``jnp.sum(x, dtype=uint32)``)."""
+    if x.dtype != jnp.uint8:
+        return jnp.sum(x).astype(jnp.uint32)
+    flat = x.reshape(-1)
+    pad = (-flat.shape[0]) % 4
+    if pad:
+        flat = jnp.concatenate([flat, jnp.zeros(pad, jnp.uint8)])
+    return jnp.sum(jax.lax.bitcast_convert_type(flat.reshape(-1, 4), jnp.uint32), dtype=jnp.uint32)
+
+
 def make_vector_rollout(env, params, num_envs: int, num_steps: int):
     """``rollout(key, state) -> (state, obs_checksum, reward_sum, episodes)``: ``num_steps`` agent
     steps of ``VectorEnv(env, num_envs)`` in one ``lax.scan``."""
@@ -143,7 +155,7 @@ def make_vector_rollout(env, params, num_envs: int, num_steps: int):
         actions = jax.random.randint(k_act, (num_envs,), 0, env.num_actions, dtype=jnp.int32)
         obs, state, reward, terminated, truncated, info = venv.transition(k_step, state, actions, params)
         obs = jax.lax.optimization_barrier(obs)  # materialise the batch a learner would receive
-        obs_sum = obs_sum + jnp.sum(obs, dtype=jnp.uint32)
+        obs_sum = obs_sum + checksum(obs)
         reward_sum = reward_sum + jnp.sum(reward)
         episodes = episodes + jnp.sum(info["done"], dtype=jnp.int32)
         return (key, state, obs_sum, reward_sum, episodes), None
@@ -301,14 +313,13 @@ def _scan_harness(step, init, num_steps: int):
             carry, out = step(sub, carry, i)
             out = jax.lax.optimization_barrier(out)
             for leaf in jax.tree_util.tree_leaves(out):
-                acc = acc + (jnp.sum(leaf, dtype=jnp.uint32) if leaf.dtype == jnp.uint8
-                             else jnp.sum(leaf).astype(jnp.uint32))
+                acc = acc + checksum(leaf)
             return (key, carry, acc), None
 
         (key, carry, acc), _ = jax.lax.scan(body, (key, carry, jnp.uint32(0)), jnp.arange(num_steps))
         return carry, acc
 
-    return jax.jit(run, donate_argnums=1), init
+    return jax.jit(run), init
 
 
 def _time_component(step, init, num_envs: int, num_steps: int, repeats: int) -> dict:
@@ -343,7 +354,7 @@ def profile_components(num_envs: int, num_steps: int, repeats: int):
     keys_of = lambda k: jax.random.split(k, n)  # noqa: E731
 
     _, inner0 = jax.jit(v(lambda k: prep.initial(k, params)))(keys_of(jax.random.key(3)))
-    games0 = jax.tree_util.tree_map(lambda x: x, inner0.inner.game)
+    games0 = inner0.inner.game
     atari0 = inner0.inner
     frames0 = jax.jit(v(render.render_grayscale))(games0)
     rows = []
@@ -450,6 +461,78 @@ def profile_components(num_envs: int, num_steps: int, repeats: int):
     return rows
 
 
+def _hlo_sources(hlo_text: str) -> dict:
+    """HLO instruction name -> ``"op (file:line function)"`` from a compiled module's text (its
+    op_name metadata and the innermost frame of its stack_frame_id)."""
+    import re
+
+    section, files, funcs, locs, frames = None, {}, {}, {}, {}
+    for line in hlo_text.splitlines():
+        if line in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
+            section = line
+            continue
+        if section and line and line[0].isdigit():
+            key, _, rest = line.partition(" ")
+            if section == "FileNames":
+                files[key] = os.path.basename(rest.strip('"'))
+            elif section == "FunctionNames":
+                funcs[key] = rest.strip('"')
+            elif section == "FileLocations":
+                m = re.search(r"file_name_id=(\d+) function_name_id=(\d+) line=(\d+)", rest)
+                if m:
+                    locs[key] = f"{files.get(m[1], '?')}:{m[3]} {funcs.get(m[2], '?')}"
+            elif section == "StackFrames":
+                m = re.search(r"file_location_id=(\d+)", rest)
+                if m:
+                    frames[key] = locs.get(m[1], "?")
+            continue
+        section = None if not line or not line[0].isdigit() else section
+    out = {}
+    for m in re.finditer(r"%?([\w.\-]+) = [^\n]*?metadata=\{op_name=\"([^\"]*)\"(?: stack_frame_id=(\d+))?", hlo_text):
+        op = m[2].split("/")[-1]
+        out[m[1]] = f"{op} ({frames.get(m[3], '?')})" if m[3] else op
+    return out
+
+
+def trace_profile(env, params, num_envs: int, num_steps: int, top: int = 14):
+    """Per-HLO-op time of one compiled VectorEnv rollout call from a ``jax.profiler`` trace (XLA:CPU
+    emits one event per thunk: a fusion, a copy, a loop's condition...). Returns
+    ``(wall_s, rows)`` with rows ``(name, calls, total_s, source)``, the most expensive first."""
+    import collections
+    import glob
+    import gzip
+    import json
+    import shutil
+    import tempfile
+
+    venv, rollout = make_vector_rollout(env, params, num_envs, num_steps)
+    _, state = jax.jit(venv.initial)(jax.random.key(0), params)
+    compiled = jax.jit(rollout).lower(jax.random.key(0), state).compile()
+    sources = _hlo_sources(compiled.as_text())
+    state, *_ = jax.block_until_ready(compiled(jax.random.key(1), state))
+    tmp = tempfile.mkdtemp(prefix="jaxpong_trace_")
+    try:
+        with jax.profiler.trace(tmp, create_perfetto_trace=True):
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(jax.random.key(2), state))
+            wall = time.perf_counter() - t0
+        path = glob.glob(os.path.join(tmp, "**", "perfetto_trace.json.gz"), recursive=True)
+        if not path:
+            return wall, []
+        with gzip.open(path[0]) as f:
+            data = json.load(f)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    events = data["traceEvents"] if isinstance(data, dict) else data
+    total, calls = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and e.get("name") in sources:
+            total[e["name"]] += e["dur"] * 1e-6
+            calls[e["name"]] += 1
+    rows = [(name, calls[name], t, sources[name]) for name, t in total.most_common(top)]
+    return wall, rows
+
+
 # --------------------------------------------------------------------------------------------------
 # report
 # --------------------------------------------------------------------------------------------------
@@ -513,12 +596,12 @@ def main(argv=None):
     ap.add_argument("--no-profile", action="store_true", help="skip the component breakdown")
     ap.add_argument("--only", choices=list(jax_envs()), default=None, help="one jaxpong env only")
     ap.add_argument("--quick", action="store_true",
-                    help="smoke run (< 1 minute): N = 8, 64; 32 steps per call; 2 repeats; short "
+                    help="smoke run (< 1 minute): N = 8; 32 steps per call; 2 repeats; short "
                          "EnvPool/gymnasium runs; no profile")
     args = ap.parse_args(argv)
 
     if args.quick:
-        num_envs = args.num_envs or [8, 64]
+        num_envs = args.num_envs or [8]
         args.steps = args.steps or 32
         args.repeats = min(args.repeats, 2)
         args.envpool_total_steps = min(args.envpool_total_steps, 2048)
@@ -617,6 +700,19 @@ def main(argv=None):
         for name, desc, r in rows:
             print(f"{name:<32} | {r['us_per_step']:>8.2f} | {100 * r['us_per_step'] / total:>8.0f}% | "
                   f"{r['sps']:>14.0f} | {desc}", flush=True)
+
+        dqn, params = jax_envs()["PongDQN-v0"]
+        wall, ops = trace_profile(dqn, params, n, t)
+        print()
+        print(f"jax.profiler trace of one VectorEnv(PongDQN-v0) rollout call, N={n}, T={t}: {wall:.2f} s wall "
+              f"({wall / (n * t) * 1e6:.1f} us/step); the most expensive XLA ops (per-thunk events), source "
+              f"= the jaxpong line the op came from")
+        header = f"{'HLO op':<34} | {'calls':>5} | {'us/step':>8} | {'% wall':>6} | source"
+        print(header)
+        print("-" * len(header))
+        for name, calls, secs, src in ops:
+            print(f"{name:<34} | {calls:>5} | {secs / (n * t) * 1e6:>8.2f} | {100 * secs / wall:>5.1f}% | {src}",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 
+import gymnasium
 import jax
 import numpy as np
-import gymnasium
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
@@ -73,8 +73,12 @@ class _Compiled:
                 key, sub = jax.random.split(key)
                 return key, vec.transition(sub, state, actions, params)
 
+            def initial(key, params):
+                obs, state = vec.initial(key, params)
+                return obs, state, game_info(self.env.game_state(state.env_state))  # elementwise
+
             render = jax.vmap(lambda state: raw.render(self.env.game_state(state)))
-            self._vector[num_envs] = (vec, jax.jit(vec.initial), jax.jit(step), jax.jit(render))
+            self._vector[num_envs] = (vec, jax.jit(initial), jax.jit(step), jax.jit(render))
         return self._vector[num_envs]
 
 
@@ -203,8 +207,17 @@ class JaxPongVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError("reset_mask is not supported: JaxPongVectorEnv auto-resets on the same step")
         super().reset(seed=seed)
         key, self._key = _seed_key(self.np_random), _seed_key(self.np_random)
-        obs, self._state = self._initial(key, self.params)
-        return np.array(obs), {}
+        obs, self._state, info = self._initial(key, self.params)
+        obs, info = jax.device_get((obs, info))
+        return np.array(obs), self._batch_info(info)
+
+    def _batch_info(self, info):
+        """Per-env arrays with their ``_key`` masks (every env reports every key), as SyncVectorEnv."""
+        infos = {}
+        for k, v in _host_info(info).items():
+            infos[k] = np.broadcast_to(v, (self.num_envs,) + np.shape(v)[1:]).copy()
+            infos[f"_{k}"] = np.ones(self.num_envs, np.bool_)
+        return infos
 
     def step(self, actions):
         if self._state is None:
@@ -219,23 +232,18 @@ class JaxPongVectorEnv(gymnasium.vector.VectorEnv):
         final_obs = info.pop("final_observation")  # fetched only when an episode ended
         obs, reward, terminated, truncated, info = jax.device_get((obs, reward, terminated, truncated, info))
         done, episode = info.pop("done"), info.pop("episode")
-        infos = {}
-        for k, v in _host_info(info).items():
-            infos[k] = np.broadcast_to(v, (self.num_envs,) + np.shape(v)[1:]).copy()
-            infos[f"_{k}"] = np.ones(self.num_envs, np.bool_)
-        if done.any():
+        infos = self._batch_info(info)
+        if done.any():  # SyncVectorEnv's SAME_STEP keys: final_obs (object array), final_info, _masks
+            masks = {k: done.reshape((-1,) + (1,) * (v.ndim - 1)) for k, v in infos.items()}
+            infos["final_info"] = {
+                k: done.copy() if k.startswith("_") else np.where(masks[k], v, np.zeros_like(v))
+                for k, v in infos.items()
+            }
             final_obs = np.array(final_obs)
-            infos["final_obs"] = np.full(self.num_envs, None, dtype=object)  # as SyncVectorEnv
+            infos["final_obs"] = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):
                 infos["final_obs"][i] = final_obs[i]
-            infos["_final_obs"] = done.copy()
-            infos["final_info"] = {}
-            for k in list(infos):
-                if not k.startswith("_") and k not in ("final_obs", "final_info"):
-                    mask = done.reshape((-1,) + (1,) * (infos[k].ndim - 1))
-                    infos["final_info"][k] = np.where(mask, infos[k], np.zeros_like(infos[k]))
-                    infos["final_info"][f"_{k}"] = done.copy()
-            infos["_final_info"] = done.copy()
+            infos["_final_obs"], infos["_final_info"] = done.copy(), done.copy()
             if self.record_episode_statistics:
                 infos["episode"] = {
                     "r": np.where(done, episode["return"].astype(np.float64), 0.0),

@@ -193,6 +193,9 @@ def test_vector_spaces(vec):
     assert vec.single_observation_space == gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)
     assert vec.observation_space.shape == (3, 4, 84, 84)
     assert vec.action_space == gym.spaces.MultiDiscrete([3, 3, 3])
+    _, info = vec.reset(seed=0)
+    assert info["episode_frame_number"].shape == (3,) and info["_episode_frame_number"].all()
+    assert (1 <= info["episode_frame_number"]).all() and (info["episode_frame_number"] <= 30).all()  # no-ops
 
 
 def test_vector_same_step_autoreset_and_episode_statistics(vec):
@@ -213,6 +216,8 @@ def test_vector_same_step_autoreset_and_episode_statistics(vec):
         np.testing.assert_array_equal(info["_final_obs"], done)
         np.testing.assert_array_equal(info["_final_info"], done)
         np.testing.assert_array_equal(info["_episode"], done)
+        assert set(info["final_info"]) == {k for k in info if k.lstrip("_") not in ("final_obs", "final_info", "episode")}
+        assert info["final_info"]["ball_in_play"].dtype == np.bool_
         for i in np.flatnonzero(done):
             assert trunc[i] and not term[i]  # the frame cap, long before a side reaches 21
             final = info["final_obs"][i]
@@ -233,7 +238,9 @@ def test_vector_same_step_autoreset_and_episode_statistics(vec):
 
 def test_vector_statistics_equal_gymnasium_record_episode_statistics(vec):
     """Without its own statistics the env runs under gymnasium's wrapper, which agrees with them."""
-    plain = jgym.JaxPongVectorEnv("PongDQN-v0", 3, max_num_frames_per_episode=CAP, record_episode_statistics=False)
+    plain = jgym.JaxPongVectorEnv(
+        "PongDQN-v0", 3, max_num_frames_per_episode=CAP, record_episode_statistics=False, render_mode="rgb_array"
+    )
     wrapped = gym.wrappers.vector.RecordEpisodeStatistics(plain)
     _, ours = _run_until_each_done(vec, seed=1)
     _, theirs = _run_until_each_done(wrapped, seed=1)
@@ -244,6 +251,8 @@ def test_vector_statistics_equal_gymnasium_record_episode_statistics(vec):
             np.testing.assert_array_equal(a[4]["_episode"], b[4]["_episode"])
             np.testing.assert_array_equal(a[4]["episode"]["l"], b[4]["episode"]["l"])
             np.testing.assert_allclose(a[4]["episode"]["r"], b[4]["episode"]["r"])
+    frames = plain.render()
+    assert len(frames) == 3 and frames[0].shape == (210, 160, 3) and frames[0].dtype == np.uint8
 
 
 def test_vector_seeding_and_invalid_actions(vec):

@@ -1,0 +1,119 @@
+"""Every hyperparameter of a training run, with defaults; each field is a CLI flag of ``train.run``.
+
+Fields that change array shapes (env count, buffer size, batch size, chunk length, network options)
+are static for the jitted loop; a change of them needs a recompile, which ``make_train`` does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+
+
+def _f(default, help: str, **kw):
+    return field(default=default, metadata={"help": help, **kw})
+
+
+@dataclass(frozen=True)
+class Config:
+    # Run
+    env: str = _f("PongDQN-v0", "jaxpong.make id to train on")
+    num_envs: int = _f(8, "parallel environments (vmapped)")
+    total_steps: int = _f(2_000_000, "agent steps to train for, summed over all envs")
+    seed: int = _f(0, "PRNG seed of the whole run")
+    chunk_steps: int = _f(512, "vector-env steps per jitted lax.scan chunk (host is visited between chunks)")
+    checkpoint_every: int = _f(100_000, "agent steps between checkpoints")
+    # Replay
+    buffer_size: int = _f(200_000, "replay capacity in transitions (each frame stored once)")
+    learning_starts: int = _f(20_000, "agent steps of experience before the first update")
+    batch_size: int = _f(32, "transitions per update")
+    train_every: int = _f(1, "vector-env steps between updates (1 with 8 envs = one update per 8 transitions)")
+    # Learning
+    learning_rate: float = _f(1e-4, "Adam learning rate")
+    adam_eps: float = _f(1.5e-4, "Adam epsilon")
+    max_grad_norm: float = _f(10.0, "gradient clipping by global norm")
+    gamma: float = _f(0.99, "discount")
+    n_step: int = _f(3, "n-step returns (1 = plain DQN)")
+    double_dqn: bool = _f(True, "Double DQN targets")
+    dueling: bool = _f(False, "dueling head")
+    target_update_every: int = _f(2_000, "updates between hard target-network copies")
+    huber_delta: float = _f(1.0, "Huber loss threshold")
+    reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
+    # Exploration
+    epsilon_schedule: str = _f("episode", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
+    epsilon_start: float = _f(1.0, "initial epsilon")
+    epsilon_min: float = _f(0.01, "final epsilon")
+    epsilon_decay: float = _f(0.95, "per-episode multiplicative decay ('episode' schedule)")
+    epsilon_decay_steps: int = _f(250_000, "agent steps of the linear decay ('linear' schedule)")
+    # Records
+    probe_states: int = _f(64, "fixed probe observations whose Q-values are saved for every episode")
+    gif_frames: int = _f(4_000, "emulator frames at most in the greedy-play GIF at the end (0 = no GIF)")
+
+    def validate(self) -> "Config":
+        def bad(name, why):
+            raise ValueError(f"invalid --{name.replace('_', '-')} {getattr(self, name)!r}: {why}")
+
+        for name in ("num_envs", "total_steps", "chunk_steps", "buffer_size", "batch_size", "train_every",
+                     "n_step", "target_update_every", "probe_states", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                bad(name, "must be >= 1")
+        for name in ("learning_starts", "epsilon_decay_steps", "gif_frames"):
+            if getattr(self, name) < 0:
+                bad(name, "must be >= 0")
+        if not 0 < self.gamma <= 1:
+            bad("gamma", "must be in (0, 1]")
+        for name in ("epsilon_start", "epsilon_min", "epsilon_decay"):
+            if not 0 <= getattr(self, name) <= 1:
+                bad(name, "must be in [0, 1]")
+        if self.learning_rate <= 0:
+            bad("learning_rate", "must be > 0")
+        if self.epsilon_schedule not in ("episode", "linear"):
+            bad("epsilon_schedule", "must be 'episode' or 'linear'")
+        if self.buffer_size // self.num_envs < self.n_step + 8:
+            bad("buffer_size", f"must hold at least {self.n_step + 8} steps per env ({self.num_envs} envs)")
+        from jaxpong.registry import REGISTRY
+
+        if self.env not in REGISTRY:
+            bad("env", f"unknown env id; registered ids are {', '.join(REGISTRY)}")
+        return self
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown config field {unknown[0]!r}")
+        return cls(**d)
+
+
+def add_arguments(parser: argparse.ArgumentParser):
+    """One flag per Config field (``--num-envs``), with its default and help."""
+    for f in fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f"{f.metadata['help']} (default: {f.default})"
+        if f.type in (bool, "bool"):
+            parser.add_argument(flag, type=_parse_bool, default=None, metavar="{true,false}", help=help_text)
+        else:
+            kind = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            parser.add_argument(flag, type=kind, default=None, choices=f.metadata.get("choices"), help=help_text)
+
+
+def _parse_bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def from_args(args: argparse.Namespace, base: Config | None = None) -> Config:
+    """The config of ``base`` (defaults if None) with every flag that was given applied."""
+    base = Config() if base is None else base
+    given = {f.name: getattr(args, f.name) for f in fields(Config) if getattr(args, f.name, None) is not None}
+    return dataclasses.replace(base, **given).validate()

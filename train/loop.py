@@ -1,0 +1,235 @@
+"""The whole DQN loop as pure functions, jitted in ``lax.scan`` chunks.
+
+``make_train(config)`` returns a ``Trainer`` with ``init(rng) -> TrainState`` and
+``run_chunk(state) -> (state, outputs)``: ``config.chunk_steps`` vector-env steps of acting
+(epsilon-greedy in N vmapped envs), writing the replay buffer, an update every ``train_every``
+steps once ``learning_starts`` transitions are in, and hard target copies. Nothing per step goes
+through Python: the host sees only a chunk's per-step outputs (which envs finished an episode,
+that episode's statistics, and the probe Q-values at that moment), from which it writes metrics.
+``train(rng)`` runs all chunks in a single jitted call, PureJaxRL style, for those who want it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+import jaxpong
+from jaxpong.vector import VectorEnv
+from train import buffer as replay
+from train.config import Config
+from train.network import NatureQNetwork
+from train.update import make_optimizer, make_update
+
+
+@struct.dataclass
+class EpisodeAccumulators:
+    """Per env, over the current episode: sums for mean max-Q and mean loss, and the max Q."""
+
+    q_sum: jax.Array
+    q_max: jax.Array
+    loss_sum: jax.Array
+    loss_count: jax.Array
+
+
+@struct.dataclass
+class TrainState:
+    params: object
+    target_params: object
+    opt_state: object
+    env_state: object
+    obs: jax.Array
+    first: jax.Array  # (N,) the current observation starts an episode
+    buffer: replay.ReplayBuffer
+    acc: EpisodeAccumulators
+    probe_obs: jax.Array  # (P, 4, 84, 84) fixed observations for the Q snapshots
+    epsilon: jax.Array
+    rng: jax.Array
+    vector_steps: jax.Array  # int32
+    updates: jax.Array  # int32
+    episodes: jax.Array  # int32 finished episodes
+
+
+def _zero_acc(n):
+    z = jnp.zeros(n, jnp.float32)
+    return EpisodeAccumulators(q_sum=z, q_max=jnp.full(n, -jnp.inf, jnp.float32), loss_sum=z, loss_count=jnp.zeros(n, jnp.int32))
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    config: Config
+    env: object
+    env_params: object
+    vector_env: VectorEnv
+    network: NatureQNetwork
+    init: object  # rng -> TrainState
+    run_chunk: object  # TrainState -> (TrainState, outputs)
+    greedy_action: object  # (params, obs) -> actions
+
+    @property
+    def agent_steps_per_chunk(self) -> int:
+        return self.config.chunk_steps * self.config.num_envs
+
+    def num_chunks(self) -> int:
+        return math.ceil(self.config.total_steps / self.agent_steps_per_chunk)
+
+    def train(self, rng):
+        """Every chunk in one call: ``(final_state, stacked outputs)``."""
+
+        def body(state, _):
+            return self.run_chunk(state)
+
+        return jax.lax.scan(body, self.init(rng), None, length=self.num_chunks())
+
+
+def make_train(config: Config) -> Trainer:
+    config.validate()
+    env, env_params = jaxpong.make(config.env)
+    if len(env.observation_shape) != 3:
+        raise ValueError(f"--env {config.env} gives observations of shape {env.observation_shape}; "
+                         f"the Nature CNN needs a frame stack (stack, height, width) such as PongDQN-v0")
+    n, a = config.num_envs, env.num_actions
+    venv = VectorEnv(env, n)
+    network = NatureQNetwork(num_actions=a, dueling=config.dueling)
+    optimizer = make_optimizer(config.learning_rate, config.adam_eps, config.max_grad_norm)
+    update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta)
+    frame_shape = env.observation_shape[1:]
+
+    def collect_probe(key):
+        """``probe_states`` observations from one env under uniformly random actions, 8 steps apart."""
+        key_reset, key_run = jax.random.split(key)
+        obs, state = env.initial(key_reset, env_params)
+
+        def body(carry, k):
+            obs, state = carry
+            ka, ks = jax.random.split(k)
+            obs, state, *_ = env.transition(ks, state, jax.random.randint(ka, (), 0, a), env_params)
+            return (obs, state), obs
+
+        _, seen = jax.lax.scan(body, (obs, state), jax.random.split(key_run, 8 * config.probe_states))
+        return seen[7::8]
+
+    def init(rng):
+        rng, k_net, k_env, k_probe = jax.random.split(rng, 4)
+        obs, env_state = venv.initial(k_env, env_params)
+        params = network.init(k_net, obs[:1])
+        return TrainState(
+            params=params,
+            target_params=params,
+            opt_state=optimizer.init(params),
+            env_state=env_state,
+            obs=obs,
+            first=jnp.ones(n, bool),
+            buffer=replay.init(config.buffer_size, n, frame_shape),
+            acc=_zero_acc(n),
+            probe_obs=collect_probe(k_probe),
+            epsilon=jnp.float32(config.epsilon_start),
+            rng=rng,
+            vector_steps=jnp.int32(0),
+            updates=jnp.int32(0),
+            episodes=jnp.int32(0),
+        )
+
+    def epsilon_after(state: TrainState, finished):
+        if config.epsilon_schedule == "episode":
+            decayed = state.epsilon * config.epsilon_decay ** finished.astype(jnp.float32)
+            return jnp.maximum(decayed, config.epsilon_min)
+        frac = jnp.minimum((state.vector_steps + 1) * n / max(config.epsilon_decay_steps, 1), 1.0)
+        return jnp.float32(config.epsilon_start + frac * (config.epsilon_min - config.epsilon_start))
+
+    def maybe_update(state: TrainState, key):
+        ready = (
+            (state.vector_steps % config.train_every == 0)
+            & (state.vector_steps * n >= config.learning_starts)
+            & replay.can_sample(state.buffer, config.n_step)
+        )
+        # Sampled every step (a few gathers) so that the cond below carries only the learner's
+        # arrays: a cond over the whole state would copy the replay buffer.
+        batch = replay.sample(state.buffer, key, config.batch_size, config.n_step, config.gamma)
+
+        def do(learner):
+            params, target_params, opt_state, updates = learner
+            params, opt_state, loss, _ = update(params, target_params, opt_state, batch)
+            updates = updates + 1
+            copy = updates % config.target_update_every == 0
+            target_params = jax.tree_util.tree_map(lambda p, t: jnp.where(copy, p, t), params, target_params)
+            return (params, target_params, opt_state, updates), loss
+
+        learner = (state.params, state.target_params, state.opt_state, state.updates)
+        learner, loss = jax.lax.cond(ready, do, lambda l: (l, jnp.float32(jnp.nan)), learner)
+        params, target_params, opt_state, updates = learner
+        state = state.replace(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
+        return state, loss, ready
+
+    def step(state: TrainState, _):
+        rng, k_explore, k_random, k_env, k_update = jax.random.split(state.rng, 5)
+        q = network.apply(state.params, state.obs)
+        q_best = q.max(axis=-1)
+        explore = jax.random.uniform(k_explore, (n,)) < state.epsilon
+        actions = jnp.where(explore, jax.random.randint(k_random, (n,), 0, a), jnp.argmax(q, axis=-1))
+        obs, env_state, reward, terminated, truncated, info = venv.transition(k_env, state.env_state, actions, env_params)
+        done = info["done"]
+        buffer = replay.add(state.buffer, state.obs, actions, reward * config.reward_scale, done, state.first)
+        state = state.replace(env_state=env_state, obs=obs, first=done, buffer=buffer, rng=rng)
+        state, loss, updated = maybe_update(state, k_update)
+
+        acc = state.acc
+        loss_add = jnp.where(updated, loss, 0.0)
+        acc = EpisodeAccumulators(
+            q_sum=acc.q_sum + q_best,
+            q_max=jnp.maximum(acc.q_max, q_best),
+            loss_sum=acc.loss_sum + loss_add,
+            loss_count=acc.loss_count + updated.astype(jnp.int32),
+        )
+        length = info["episode"]["length"]
+        finished = done.sum()
+        epsilon = epsilon_after(state, finished)
+        probe_q = jax.lax.cond(
+            done.any(),
+            lambda p: network.apply(p, state.probe_obs),
+            lambda p: jnp.zeros((config.probe_states, a), jnp.float32),
+            state.params,
+        )
+        out = {
+            "done": done,
+            "total_reward": info["episode"]["return"],
+            "score": info["episode"]["raw_return"],
+            "length": length,
+            "mean_q": acc.q_sum / length,
+            "max_q": acc.q_max,
+            "loss": jnp.where(acc.loss_count > 0, acc.loss_sum / jnp.maximum(acc.loss_count, 1), jnp.nan),
+            "epsilon": jnp.broadcast_to(state.epsilon, (n,)),
+            "probe_q": probe_q,
+            "nan_loss": updated & ~jnp.isfinite(loss),
+        }
+        fresh = _zero_acc(n)
+        acc = jax.tree_util.tree_map(lambda f, x: jnp.where(done, f, x), fresh, acc)
+        state = state.replace(
+            acc=acc,
+            epsilon=epsilon,
+            vector_steps=state.vector_steps + 1,
+            episodes=state.episodes + finished.astype(jnp.int32),
+        )
+        return state, out
+
+    def run_chunk(state):
+        return jax.lax.scan(step, state, None, length=config.chunk_steps)
+
+    def greedy_action(params, obs):
+        return jnp.argmax(network.apply(params, obs), axis=-1)
+
+    return Trainer(
+        config=config,
+        env=env,
+        env_params=env_params,
+        vector_env=venv,
+        network=network,
+        init=jax.jit(init),
+        run_chunk=jax.jit(run_chunk, donate_argnums=0),
+        greedy_action=jax.jit(greedy_action),
+    )

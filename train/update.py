@@ -1,0 +1,41 @@
+"""The DQN update: n-step Bellman targets from a target network (optionally Double DQN), Huber
+loss, Adam with gradient clipping (optax), and the hard target copy."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+
+
+def make_optimizer(learning_rate: float, adam_eps: float, max_grad_norm: float):
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=adam_eps))
+
+
+def td_targets(returns, discounts, q_next_target, q_next_online=None):
+    """``returns + discounts * Q_target(s', a*)``; a* = argmax of the online network's Q(s') for
+    Double DQN (``q_next_online`` given), else of the target network's."""
+    chooser = q_next_target if q_next_online is None else q_next_online
+    best = jnp.argmax(chooser, axis=-1)
+    return returns + discounts * jnp.take_along_axis(q_next_target, best[:, None], axis=-1)[:, 0]
+
+
+def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float):
+    """``update(params, target_params, opt_state, batch) -> (params, opt_state, loss, q_taken_mean)``."""
+
+    def loss_fn(params, target_params, batch):
+        q_next_target = apply_fn(target_params, batch["next_obs"])
+        q_next_online = apply_fn(params, batch["next_obs"]) if double_dqn else None
+        targets = td_targets(batch["returns"], batch["discounts"], q_next_target, q_next_online)
+        targets = jax.lax.stop_gradient(targets)
+        q = apply_fn(params, batch["obs"])
+        q_taken = jnp.take_along_axis(q, batch["actions"][:, None], axis=-1)[:, 0]
+        loss = optax.huber_loss(q_taken, targets, delta=huber_delta).mean()
+        return loss, q_taken.mean()
+
+    def update(params, target_params, opt_state, batch):
+        (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, target_params, batch)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss, q_mean
+
+    return update
