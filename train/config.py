@@ -20,6 +20,7 @@ def _f(default, help: str, **kw):
 class Config:
     # Run
     env: str = _f("PongDQN-v0", "jaxpong.make id to train on")
+    max_num_frames_per_episode: int = _f(108_000, "emulator frames per episode before truncation (ALE's cap)")
     num_envs: int = _f(8, "parallel environments (vmapped)")
     total_steps: int = _f(2_000_000, "agent steps to train for, summed over all envs")
     seed: int = _f(0, "PRNG seed of the whole run")
@@ -59,7 +60,7 @@ class Config:
                      "n_step", "target_update_every", "probe_states", "checkpoint_every"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
-        for name in ("learning_starts", "epsilon_decay_steps", "gif_frames"):
+        for name in ("learning_starts", "epsilon_decay_steps", "gif_frames", "max_num_frames_per_episode"):
             if getattr(self, name) < 0:
                 bad(name, "must be >= 0")
         if not 0 < self.gamma <= 1:

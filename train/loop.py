@@ -89,7 +89,7 @@ class Trainer:
 
 def make_train(config: Config) -> Trainer:
     config.validate()
-    env, env_params = jaxpong.make(config.env)
+    env, env_params = jaxpong.make(config.env, max_num_frames_per_episode=config.max_num_frames_per_episode)
     if len(env.observation_shape) != 3:
         raise ValueError(f"--env {config.env} gives observations of shape {env.observation_shape}; "
                          f"the Nature CNN needs a frame stack (stack, height, width) such as PongDQN-v0")

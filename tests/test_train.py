@@ -1,0 +1,297 @@
+"""The DQN trainer: replay buffer, targets, update, network, and whole runs (artifacts, resume,
+determinism, faults). Expected values are worked out by hand in the comments."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train import buffer as replay
+from train.network import NatureQNetwork, PatchConv
+from train.update import make_optimizer, make_update, td_targets
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --- replay buffer ---------------------------------------------------------------------------------
+
+
+def _obs(value, n=1):
+    """(n, 4, 2, 2) stacks whose newest frame is filled with ``value``."""
+    return jnp.full((n, 4, 2, 2), value, jnp.uint8)
+
+
+def _filled(values, firsts, dones, capacity):
+    buf = replay.init(capacity, 1, frame_shape=(2, 2))
+    for v, f, d in zip(values, firsts, dones):
+        buf = replay.add(buf, _obs(v), jnp.array([v % 3]), jnp.array([float(v)]), jnp.array([d]), jnp.array([f]))
+    return buf
+
+
+def _stack_values(buf, t):
+    return [int(x) for x in np.asarray(replay.stack_at(buf, t, 0))[:, 0, 0]]
+
+
+def test_stacks_are_rebuilt_without_crossing_episode_boundaries():
+    # Frames 1..8; an episode starts at t=0 and at t=5 (the step after the done at t=4).
+    buf = _filled(range(1, 9), firsts=[1, 0, 0, 0, 0, 1, 0, 0], dones=[0, 0, 0, 0, 1, 0, 0, 0], capacity=16)
+    assert _stack_values(buf, 0) == [1, 1, 1, 1]  # padded with the episode's first frame
+    assert _stack_values(buf, 2) == [1, 1, 2, 3]
+    assert _stack_values(buf, 4) == [2, 3, 4, 5]
+    assert _stack_values(buf, 5) == [6, 6, 6, 6]  # new episode: nothing from the old one
+    assert _stack_values(buf, 7) == [6, 6, 7, 8]
+
+
+def test_circular_wrap_keeps_the_newest_steps():
+    buf = _filled(range(1, 11), firsts=[1] + [0] * 9, dones=[0] * 10, capacity=6)  # 6 slots, 10 writes
+    assert int(buf.count) == 10
+    assert [int(v) for v in np.asarray(buf.frames[:, 0, 0, 0])] == [7, 8, 9, 10, 5, 6]
+    assert _stack_values(buf, 9) == [7, 8, 9, 10]
+    low, high = replay.valid_range(buf, n_step=1)
+    # Oldest stored step is t=4; a stack needs t-3 stored -> t >= 7; a next step needs t <= 8.
+    assert (int(low), int(high)) == (7, 8)
+
+
+def test_sampling_draws_only_valid_indices():
+    buf = _filled(range(1, 11), firsts=[1] + [0] * 9, dones=[0] * 10, capacity=6)
+    batch = replay.sample(buf, jax.random.PRNGKey(0), 512, n_step=1, gamma=0.9)
+    newest = np.asarray(batch["obs"])[:, -1, 0, 0]
+    assert set(newest) <= {8, 9}  # steps 7 and 8 hold frames 8 and 9
+    assert set(newest) == {8, 9}
+    np.testing.assert_array_equal(np.asarray(batch["next_obs"])[:, -1, 0, 0], newest + 1)
+    assert not bool(replay.can_sample(_filled([1, 2], [1, 0], [0, 0], 6), n_step=3))
+
+
+def test_n_step_returns_stop_at_the_episode_end():
+    # Rewards equal the frame value; the episode ends after t=2.
+    buf = _filled(range(1, 9), firsts=[1, 0, 0, 1, 0, 0, 0, 0], dones=[0, 0, 1, 0, 0, 0, 0, 0], capacity=16)
+    batch = replay.sample(buf, jax.random.PRNGKey(1), 256, n_step=3, gamma=0.5)
+    t = np.asarray(batch["obs"])[:, -1, 0, 0] - 1  # frame value v sits at t = v - 1
+    returns, discounts = np.asarray(batch["returns"]), np.asarray(batch["discounts"])
+    expected = {
+        0: (1 + 0.5 * 2 + 0.25 * 3, 0.0),  # r0 + g r1 + g^2 r2, episode ends at t=2: no bootstrap
+        1: (2 + 0.5 * 3, 0.0),  # cut after the done at t=2
+        2: (3.0, 0.0),
+        3: (4 + 0.5 * 5 + 0.25 * 6, 0.125),  # a full 3 steps: bootstrap with g^3
+        4: (5 + 0.5 * 6 + 0.25 * 7, 0.125),
+    }
+    seen = set()
+    for ti, r, d in zip(t, returns, discounts):
+        np.testing.assert_allclose((r, d), expected[int(ti)], rtol=1e-6)
+        seen.add(int(ti))
+    assert seen == set(expected)
+
+
+def test_a_million_transitions_fit_in_7_5_gb():
+    shapes = jax.eval_shape(lambda: replay.init(1_000_000, 8))
+    nbytes = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
+    assert nbytes <= 7.5e9, nbytes
+    assert nbytes >= 1_000_000 * 84 * 84  # every frame is really stored
+
+
+# --- targets and update ----------------------------------------------------------------------------
+
+
+def test_one_step_targets_by_hand():
+    q_next = jnp.array([[1.0, 5.0, 2.0], [0.5, -1.0, 3.0]])
+    # r + gamma * max_a Q_target(s', a); the second transition ended (discount 0).
+    out = td_targets(jnp.array([1.0, 2.0]), jnp.array([0.99, 0.0]), q_next)
+    np.testing.assert_allclose(np.asarray(out), [1.0 + 0.99 * 5.0, 2.0])
+
+
+def test_n_step_targets_by_hand():
+    # returns = r0 + g r1 + g^2 r2 = 1 + 0.9*0 + 0.81*2 = 2.62, bootstrap g^3 = 0.729.
+    out = td_targets(jnp.array([2.62]), jnp.array([0.729]), jnp.array([[4.0, 1.0]]))
+    np.testing.assert_allclose(np.asarray(out), [2.62 + 0.729 * 4.0], rtol=1e-6)
+
+
+def test_double_dqn_targets_by_hand():
+    q_target = jnp.array([[1.0, 5.0, 2.0]])
+    q_online = jnp.array([[9.0, 0.0, 3.0]])  # online picks action 0; the target network values it 1.0
+    out = td_targets(jnp.array([0.5]), jnp.array([0.9]), q_target, q_online)
+    np.testing.assert_allclose(np.asarray(out), [0.5 + 0.9 * 1.0])
+
+
+def test_one_update_lowers_the_loss_on_a_fixed_batch():
+    rng = np.random.default_rng(0)
+    net = NatureQNetwork(num_actions=3)
+    batch = {
+        "obs": jnp.asarray(rng.integers(0, 256, (32, 4, 84, 84), dtype=np.uint8)),
+        "next_obs": jnp.asarray(rng.integers(0, 256, (32, 4, 84, 84), dtype=np.uint8)),
+        "actions": jnp.asarray(rng.integers(0, 3, 32), jnp.int32),
+        "returns": jnp.asarray(rng.normal(size=32), jnp.float32),
+        "discounts": jnp.full(32, 0.97, jnp.float32),
+    }
+    params = net.init(jax.random.PRNGKey(0), batch["obs"][:1])
+    optimizer = make_optimizer(1e-4, 1.5e-4, 10.0)
+    update = jax.jit(make_update(net.apply, optimizer, double_dqn=True, huber_delta=1.0))
+    opt_state = optimizer.init(params)
+    new_params, opt_state, loss_before, _ = update(params, params, opt_state, batch)
+    _, _, loss_after, _ = update(new_params, params, opt_state, batch)
+    assert float(loss_after) < float(loss_before)
+
+
+@pytest.mark.parametrize("features, k, s, shape", [(32, 8, 4, (3, 84, 84, 4)), (64, 4, 2, (3, 20, 20, 32)), (64, 3, 1, (3, 9, 9, 64))])
+def test_patch_conv_equals_flax_conv(features, k, s, shape):
+    x = jnp.asarray(np.random.default_rng(0).normal(size=shape).astype(np.float32))
+    conv = PatchConv(features, k, s)
+    params = conv.init(jax.random.PRNGKey(0), x)
+    reference = nn.Conv(features, (k, k), strides=(s, s), padding="VALID").apply(params, x)
+    np.testing.assert_allclose(np.asarray(conv.apply(params, x)), np.asarray(reference), atol=2e-5)
+
+
+# --- whole runs ------------------------------------------------------------------------------------
+
+TINY = [
+    "--num-envs", "2", "--chunk-steps", "64", "--buffer-size", "2000", "--learning-starts", "128",
+    "--probe-states", "4", "--gif-frames", "120", "--checkpoint-every", "128",
+    "--max-num-frames-per-episode", "500", "--target-update-every", "20", "--seed", "3",
+]  # fmt: skip
+
+
+def _env():
+    env = dict(os.environ)
+    env["JAX_COMPILATION_CACHE_DIR"] = str(ROOT / ".jax_cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _train(*args, check=True):
+    proc = subprocess.run([sys.executable, "-m", "train.run", "--no-progress", *args], cwd=ROOT, env=_env(),
+                          capture_output=True, text=True, timeout=900)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"train.run failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    proc = _train(*TINY, "--total-steps", "768", "--out", str(out))
+    return out, proc
+
+
+def test_a_tiny_run_leaves_every_artifact(full_run):
+    out, proc = full_run
+    config = json.loads((out / "config.json").read_text())
+    assert config["num_envs"] == 2 and config["env"] == "PongDQN-v0"
+    rows = _csv(out / "metrics.csv")
+    assert list(rows[0]) == ["episode", "env_steps", "total_reward", "score", "length", "mean_q", "max_q", "epsilon", "loss"]
+    assert len(rows) >= 4  # 500-frame episodes: about 120 agent steps each
+    assert all(-21 <= float(r["score"]) <= 21 for r in rows)
+    epsilons = [float(r["epsilon"]) for r in rows]
+    assert epsilons == sorted(epsilons, reverse=True) and epsilons[-1] < 1.0  # per-episode decay
+    from train.metrics import load_q_snapshots
+
+    episodes, q = load_q_snapshots(out / "q_snapshots")
+    assert list(episodes) == list(range(len(rows))) and q.shape[1:] == (4, 3)
+    for name in ("latest.npz", "params.npz", "best.npz"):
+        assert (out / "checkpoints" / name).stat().st_size > 0
+    for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "greedy_play.gif"):
+        assert (out / "plots" / name).stat().st_size > 1000
+    assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
+
+
+def test_same_seed_gives_identical_metrics(full_run, tmp_path):
+    out, _ = full_run
+    again = tmp_path / "again"
+    _train(*TINY, "--total-steps", "768", "--out", str(again), "--gif-frames", "0")
+    assert (again / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
+
+
+def test_resume_equals_an_uninterrupted_run(full_run, tmp_path):
+    out, _ = full_run
+    part = tmp_path / "part"
+    _train(*TINY, "--total-steps", "384", "--out", str(part), "--gif-frames", "0")
+    _train("--resume", str(part), "--total-steps", "768")
+    assert (part / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
+    from train.metrics import load_q_snapshots
+
+    np.testing.assert_array_equal(load_q_snapshots(part / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])
+
+
+def test_sigkilled_run_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "train.run", "--no-progress", *TINY, "--total-steps", "100000",
+                             "--out", str(out)], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = out / "checkpoints" / "latest.npz"
+    deadline = time.time() + 600
+    while not latest.exists() and time.time() < deadline:
+        time.sleep(0.5)
+    time.sleep(3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    from train import checkpoint
+
+    meta = checkpoint.load_meta(latest)
+    rows = _csv(out / "metrics.csv")  # parses: no partial rows
+    assert len(rows) >= meta["episodes"]
+    resumed = _train("--resume", str(out), "--total-steps", str(meta["agent_steps"] + 256), "--gif-frames", "0")
+    assert f"resumed at step {meta['agent_steps']}" in resumed.stderr
+    rows = _csv(out / "metrics.csv")
+    assert [int(r["episode"]) for r in rows] == list(range(len(rows)))
+
+
+def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(tmp_path):
+    out = tmp_path / "nan"
+    proc = _train(*TINY, "--total-steps", "2048", "--learning-rate", "1e30", "--out", str(out), check=False)
+    assert proc.returncode == 2
+    assert "loss became NaN" in proc.stderr and "Traceback" not in proc.stderr
+    from train import checkpoint
+
+    meta = checkpoint.load_meta(out / "checkpoints" / "latest.npz")
+    assert meta["agent_steps"] <= 256  # written before the updates (learning starts at 128)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--num-envs", "0"], "invalid --num-envs 0"),
+        (["--env", "Pong-v4"], "invalid --env 'Pong-v4'"),
+        (["--gamma", "1.5"], "invalid --gamma 1.5"),
+        (["--resume", "/nonexistent/run"], "no config.json"),
+    ],
+)
+def test_bad_input_gives_one_clear_line(args, message, tmp_path):
+    proc = _train(*args, "--out", str(tmp_path / "x"), check=False)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_corrupt_checkpoint_gives_one_clear_line(full_run, tmp_path):
+    out, _ = full_run
+    broken = tmp_path / "broken"
+    (broken / "checkpoints").mkdir(parents=True)
+    (broken / "config.json").write_text((out / "config.json").read_text())
+    (broken / "metrics.csv").write_text((out / "metrics.csv").read_text())
+    (broken / "checkpoints" / "latest.npz").write_bytes(b"not a checkpoint")
+    proc = _train("--resume", str(broken), check=False)
+    assert proc.returncode == 2 and "corrupt" in proc.stderr and "Traceback" not in proc.stderr
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(broken / "checkpoints" / "latest.npz")],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True)
+    assert ev.returncode == 2 and "corrupt" in ev.stderr and "Traceback" not in ev.stderr
+
+
+def test_evaluate_prints_scores_and_the_mean_line(full_run):
+    out, _ = full_run
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2"],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    lines = ev.stdout.strip().splitlines()
+    assert lines[0].startswith("episode 1: score ") and lines[-1].startswith("mean score: ")
+    assert lines[-1].endswith("over 2 episodes (jaxpong)")

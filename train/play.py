@@ -1,0 +1,63 @@
+"""Greedy play of a trained network on jaxpong: scores of whole episodes, and frames for a GIF."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpong import render
+from jaxpong.vector import VectorEnv
+
+
+def play_jaxpong(env, env_params, network, params, episodes: int, seed: int, epsilon: float = 0.0,
+                 max_steps: int = 27_000, chunk: int = 1_000):
+    """Raw scores (agent - opponent) of ``episodes`` games played in parallel, epsilon-greedy."""
+    venv = VectorEnv(env, episodes)
+
+    @jax.jit
+    def run(carry):
+        def body(c, _):
+            obs, state, key, scores, finished = c
+            key, k_eps, k_rand, k_env = jax.random.split(key, 4)
+            greedy = jnp.argmax(network.apply(params, obs), axis=-1)
+            explore = jax.random.uniform(k_eps, (episodes,)) < epsilon
+            actions = jnp.where(explore, jax.random.randint(k_rand, (episodes,), 0, env.num_actions), greedy)
+            obs, state, _, _, _, info = venv.transition(k_env, state, actions, env_params)
+            ended = info["done"] & ~finished
+            scores = jnp.where(ended, info["episode"]["raw_return"], scores)
+            return (obs, state, key, scores, finished | info["done"]), None
+
+        return jax.lax.scan(body, carry, None, length=chunk)[0]
+
+    key = jax.random.PRNGKey(seed)
+    key, k0 = jax.random.split(key)
+    obs, state = venv.initial(k0, env_params)
+    carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool))
+    for _ in range(0, max_steps, chunk):
+        carry = run(carry)
+        if bool(carry[4].all()):
+            break
+    return np.asarray(carry[3]), np.asarray(carry[4])
+
+
+def record_game(env, env_params, network, params, seed: int, max_steps: int):
+    """RGB frames (one per agent step) of one greedy game, up to ``max_steps`` agent steps."""
+
+    @jax.jit
+    def run(key):
+        obs, state = env.initial(key, env_params)
+
+        def body(c, k):
+            obs, state, done = c
+            action = jnp.argmax(network.apply(params, obs[None])[0])
+            obs, new_state, _, terminated, truncated, _ = env.transition(k, state, action, env_params)
+            frame = render.render(env.game_state(new_state))
+            return (obs, new_state, done | terminated | truncated), (frame, done)
+
+        _, (frames, done) = jax.lax.scan(body, (obs, state, jnp.bool_(False)), jax.random.split(key, max_steps))
+        return frames, done
+
+    frames, done = run(jax.random.PRNGKey(seed))
+    keep = ~np.asarray(done)
+    return np.asarray(frames)[keep]

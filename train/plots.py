@@ -1,0 +1,80 @@
+"""The paper's figures from a run's ``metrics.csv``, and a GIF of the greedy agent playing.
+
+Figures: ``mean_q.png`` (mean over each episode of max_a Q), ``delta_mean_q.png`` (its change
+between consecutive episodes), ``max_q.png`` (episode max of max_a Q) and ``rewards.png`` (shaped
+return and raw game score per episode), each with a moving average over 10 episodes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+WINDOW = 10
+
+
+def _moving_average(y: np.ndarray, window: int = WINDOW) -> np.ndarray:
+    if len(y) == 0:
+        return y
+    c = np.cumsum(np.insert(np.nan_to_num(y), 0, 0.0))
+    n = np.minimum(np.arange(1, len(y) + 1), window)
+    return (c[1:] - c[np.maximum(np.arange(1, len(y) + 1) - window, 0)]) / n
+
+
+def _figure(x, series, title, ylabel, path):
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    for label, y, colour in series:
+        ax.plot(x, y, color=colour, alpha=0.35, linewidth=1, label=label)
+        ax.plot(x, _moving_average(y), color=colour, linewidth=2, label=f"{label} ({WINDOW}-episode mean)")
+    ax.set_title(title)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def draw_figures(rows: list[dict], directory: Path) -> list[Path]:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    ep = np.array([r["episode"] for r in rows])
+    col = {k: np.array([r[k] for r in rows], dtype=float) for k in ("mean_q", "max_q", "total_reward", "score")}
+    paths = [directory / n for n in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png")]
+    _figure(ep, [("mean Q", col["mean_q"], "tab:blue")], "Mean Q per episode (mean over steps of max_a Q)", "mean Q", paths[0])
+    delta = np.diff(col["mean_q"], prepend=np.nan) if len(ep) else col["mean_q"]
+    _figure(ep, [("change in mean Q", delta, "tab:purple")], "Change in mean Q between consecutive episodes", "Δ mean Q", paths[1])
+    _figure(ep, [("max Q", col["max_q"], "tab:red")], "Max Q per episode", "max Q", paths[2])
+    fig, ax1 = plt.subplots(figsize=(8, 4.5), dpi=110)
+    ax1.plot(ep, col["total_reward"], color="tab:green", alpha=0.35, linewidth=1)
+    ax1.plot(ep, _moving_average(col["total_reward"]), color="tab:green", linewidth=2, label="shaped return")
+    ax1.set_xlabel("episode")
+    ax1.set_ylabel("shaped return", color="tab:green")
+    ax2 = ax1.twinx()
+    ax2.plot(ep, col["score"], color="tab:orange", alpha=0.35, linewidth=1)
+    ax2.plot(ep, _moving_average(col["score"]), color="tab:orange", linewidth=2, label="raw score")
+    ax2.set_ylabel("raw game score (agent - opponent)", color="tab:orange")
+    ax2.set_ylim(-22, 22)
+    ax1.set_title(f"Reward per episode ({WINDOW}-episode means in bold)")
+    ax1.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(paths[3])
+    plt.close(fig)
+    return paths
+
+
+def write_gif(frames: np.ndarray, path: Path, fps: int = 15) -> Path:
+    """``frames`` uint8 (T, 210, 160, 3) to an animated GIF (one frame per agent step)."""
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)
+    return path
