@@ -15,17 +15,20 @@ frames, so frames/s = 4 x steps/s.
    is materialised as a consumer would receive it) and so is every reward (a float32 sum), both
    accumulated in the carry and returned. The env state carries over from call to call, so episode
    ends and their auto-resets happen inside the timed calls as they do in training.
-   Compile time (``jit(...).lower(...).compile()``) and the first call are reported separately;
-   then ``--repeats`` timed calls (``jax.block_until_ready``). steps/s is the BEST of the timed
-   calls; the median is printed beside it.
+   Compile time (``jit(...).lower(...).compile()``) is reported separately and the first call is a
+   warm-up; then ``--repeats`` timed calls (``jax.block_until_ready``).
 2. EnvPool ``Pong-v5`` (``env_type="gymnasium"``, ``batch_size = num_envs`` = sync mode,
    ``use_fire_reset=False`` as gymnasium has no fire reset) with the same settings, random actions
    from numpy (drawn before the timed loop), a plain ``env.step(actions)`` loop. Same N list (and
-   always N = 8, the reference). Best (median) of ``--repeats`` runs after one warm-up run. If EnvPool
-   cannot be imported the script says why and goes on without it.
+   always N = 8, the reference). If EnvPool cannot be imported the script says why and goes on
+   without it.
 3. gymnasium ``SyncVectorEnv`` of ``AtariPreprocessing(gym.make("PongNoFrameskip-v4"))`` +
    ``FrameStackObservation(4)``, N = ``--gym-num-envs`` (default 8); ``--gym-async`` adds
    ``AsyncVectorEnv``.
+
+For each N every system is set up and warmed up once, then timed in ``--repeats`` interleaved
+rounds (one run of each per round), so that contention from other processes hits all alike.
+steps/s is the BEST of a system's runs; the median is printed beside it.
 
 Then (unless ``--no-profile``) a breakdown of where jaxpong's time goes, at one N
 (``--profile-num-envs``): each component of the step timed on its own in the same scan harness.
@@ -168,30 +171,41 @@ def make_vector_rollout(env, params, num_envs: int, num_steps: int):
     return venv, rollout
 
 
-def bench_jax(env, params, num_envs: int, num_steps: int, repeats: int, seed: int = 0) -> dict:
-    venv, rollout = make_vector_rollout(env, params, num_envs, num_steps)
-    _, state = jax.block_until_ready(jax.jit(venv.initial)(jax.random.key(seed), params))
+class JaxRunner:
+    """One compiled ``VectorEnv`` rollout of ``num_steps`` steps; ``run()`` times one call, the env
+    state carrying over from call to call."""
 
-    t0 = time.perf_counter()
-    compiled = jax.jit(rollout, donate_argnums=1).lower(jax.random.key(0), state).compile()
-    compile_s = time.perf_counter() - t0
+    def __init__(self, env, params, num_envs: int, num_steps: int, seed: int = 0):
+        venv, rollout = make_vector_rollout(env, params, num_envs, num_steps)
+        _, self.state = jax.block_until_ready(jax.jit(venv.initial)(jax.random.key(seed), params))
+        t0 = time.perf_counter()
+        self.compiled = jax.jit(rollout, donate_argnums=1).lower(jax.random.key(0), self.state).compile()
+        self.compile_s = time.perf_counter() - t0
+        self.steps = num_envs * num_steps
+        self.steps_per_env = num_steps
+        self.calls = seed + 1
+        self.episodes = 0
+        self.checksum = 0
 
-    t0 = time.perf_counter()
-    state, *_ = jax.block_until_ready(compiled(jax.random.key(seed + 1), state))
-    first_s = time.perf_counter() - t0
+    def _call(self):
+        key = jax.random.key(self.calls)
+        self.calls += 1
+        return jax.block_until_ready(self.compiled(key, self.state))
 
-    runs, episodes, checksum = [], 0, 0
-    for r in range(repeats):
-        key = jax.random.key(seed + 2 + r)
-        run = timed(lambda: jax.block_until_ready(compiled(key, state)))
-        state, obs_sum, reward_sum, eps = run[3]
-        episodes += int(eps)
-        checksum = (checksum + int(obs_sum)) & 0xFFFFFFFF
-        runs.append(run)
-    res = summarize(num_envs * num_steps, runs)
-    res.update(num_envs=num_envs, steps_per_env=num_steps, compile_s=compile_s, first_s=first_s,
-               episodes=episodes, checksum=checksum, reward_sum=float(reward_sum))
-    return res
+    def warm_up(self):
+        t0 = time.perf_counter()
+        self.state, *_ = self._call()
+        self.first_s = time.perf_counter() - t0
+
+    def run(self):
+        r = timed(self._call)
+        self.state, obs_sum, _, eps = r[3]
+        self.episodes += int(eps)
+        self.checksum = (self.checksum + int(obs_sum)) & 0xFFFFFFFF
+        return r
+
+    def close(self):
+        self.state = self.compiled = None
 
 
 def default_steps(num_envs: int, total: int, cap: int = 256) -> int:
@@ -218,37 +232,39 @@ def import_envpool():
     return envpool, None
 
 
-def bench_envpool(envpool, num_envs: int, num_steps: int, repeats: int, num_threads: int, seed: int = 0):
-    env = envpool.make("Pong-v5", num_envs=num_envs, batch_size=num_envs, num_threads=num_threads,
-                       seed=seed, **ENVPOOL_KWARGS)
-    obs, _ = env.reset()
-    assert obs.shape == (num_envs, 4, 84, 84) and obs.dtype == np.uint8, (obs.shape, obs.dtype)
-    n_act = int(env.action_space.n)
-    rng = np.random.default_rng(seed)
-    stats = {"episodes": 0, "reward": 0.0, "checksum": 0}
+class EnvPoolRunner:
+    """EnvPool Pong-v5, sync mode; ``run()`` times ``num_steps`` steps of random actions."""
 
-    def run():
-        actions = rng.integers(0, n_act, size=(num_steps, num_envs), dtype=np.int32)
+    def __init__(self, envpool, num_envs: int, num_steps: int, num_threads: int, seed: int = 0):
+        self.env = envpool.make("Pong-v5", num_envs=num_envs, batch_size=num_envs, num_threads=num_threads,
+                                seed=seed, **ENVPOOL_KWARGS)
+        obs, _ = self.env.reset()
+        assert obs.shape == (num_envs, 4, 84, 84) and obs.dtype == np.uint8, (obs.shape, obs.dtype)
+        self.num_envs, self.num_steps, self.num_threads = num_envs, num_steps, num_threads
+        self.n_act = int(self.env.action_space.n)
+        self.rng = np.random.default_rng(seed)
+        self.steps = num_envs * num_steps
+        self.steps_per_env = num_steps
+        self.episodes = 0
 
-        def loop():
-            episodes, reward = 0, 0.0
-            for a in actions:
-                obs, r, terminated, truncated, _ = env.step(a)
-                reward += float(r.sum())
-                episodes += int(np.count_nonzero(terminated | truncated))
-            return episodes, reward, int(obs[:, -1].sum())  # obs is host memory already: touch the last
+    def _loop(self, actions):
+        episodes = 0
+        for a in actions:
+            obs, r, terminated, truncated, _ = self.env.step(a)
+            episodes += int(np.count_nonzero(terminated | truncated))
+        return episodes, int(obs[:, -1].sum())  # obs is host memory already: touch the newest frames
 
-        return timed(loop)
+    def warm_up(self):
+        self._loop(self.rng.integers(0, self.n_act, size=(self.num_steps, self.num_envs), dtype=np.int32))
 
-    run()  # warm-up: threads started, buffers allocated
-    runs = [run() for _ in range(repeats)]
-    for r in runs:
-        stats["episodes"] += r[3][0]
-        stats["reward"] += r[3][1]
-    env.close()
-    res = summarize(num_envs * num_steps, runs)
-    res.update(stats, num_envs=num_envs, steps_per_env=num_steps, num_threads=num_threads)
-    return res
+    def run(self):
+        actions = self.rng.integers(0, self.n_act, size=(self.num_steps, self.num_envs), dtype=np.int32)
+        r = timed(lambda: self._loop(actions))  # actions drawn outside the timed loop
+        self.episodes += r[3][0]
+        return r
+
+    def close(self):
+        self.env.close()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -268,33 +284,40 @@ def _gym_factory():
     return GymFrameStack(GymAtariPreprocessing(gym.make("PongNoFrameskip-v4"), noop_max=30), 4)
 
 
-def bench_gym(num_envs: int, num_steps: int, repeats: int, asynchronous: bool, seed: int = 0):
-    import gymnasium as gym
+class GymRunner:
+    """gymnasium Sync/AsyncVectorEnv; ``run()`` times ``num_steps`` steps of random actions."""
 
-    cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
-    env = cls([_gym_factory] * num_envs)
-    env.reset(seed=seed)
-    n_act = int(env.single_action_space.n)
-    rng = np.random.default_rng(seed)
+    def __init__(self, num_envs: int, num_steps: int, asynchronous: bool, seed: int = 0):
+        import gymnasium as gym
 
-    def run():
-        actions = rng.integers(0, n_act, size=(num_steps, num_envs))
+        cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
+        self.env = cls([_gym_factory] * num_envs)
+        self.env.reset(seed=seed)
+        self.num_envs, self.num_steps = num_envs, num_steps
+        self.n_act = int(self.env.single_action_space.n)
+        self.rng = np.random.default_rng(seed)
+        self.steps = num_envs * num_steps
+        self.steps_per_env = num_steps
+        self.episodes = 0
 
-        def loop():
-            episodes = 0
-            for a in actions:
-                obs, r, terminated, truncated, _ = env.step(a)
-                episodes += int(np.count_nonzero(terminated | truncated))
-            return episodes
+    def _loop(self, actions):
+        episodes = 0
+        for a in actions:
+            obs, r, terminated, truncated, _ = self.env.step(a)
+            episodes += int(np.count_nonzero(terminated | truncated))
+        return episodes
 
-        return timed(loop)
+    def warm_up(self):
+        self._loop(self.rng.integers(0, self.n_act, size=(max(self.num_steps // 4, 1), self.num_envs)))
 
-    run()
-    runs = [run() for _ in range(repeats)]
-    env.close()
-    res = summarize(num_envs * num_steps, runs)
-    res.update(num_envs=num_envs, steps_per_env=num_steps, episodes=sum(r[3] for r in runs))
-    return res
+    def run(self):
+        actions = self.rng.integers(0, self.n_act, size=(self.num_steps, self.num_envs))
+        r = timed(lambda: self._loop(actions))
+        self.episodes += r[3]
+        return r
+
+    def close(self):
+        self.env.close()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -621,70 +644,74 @@ def main(argv=None):
           f"frames/s = {FRAMES_PER_STEP} x steps/s; 'cores' = CPU cores this process used, 'other' = cores "
           "other processes kept busy meanwhile (contention)")
 
-    # ---- EnvPool -------------------------------------------------------------------------------
-    envpool_res = {}
+    envpool = None
     if not args.no_envpool:
         envpool, why = import_envpool()
         print()
         if envpool is None:
             print(f"EnvPool unavailable: {why}")
         else:
-            print(f"EnvPool {envpool.__version__} Pong-v5, sync (batch_size = num_envs), {ENVPOOL_KWARGS}")
-            for n in sorted(set(num_envs) | {REFERENCE_N}):
-                threads = args.envpool_threads or min(n, nproc)
-                steps = max(args.envpool_total_steps // n, 64 if not args.quick else 16)
-                try:
-                    envpool_res[n] = bench_envpool(envpool, n, steps, args.repeats, threads)
-                except Exception as e:  # a broken binary on this machine: say so, go on
-                    print(f"  N={n}: EnvPool failed: {type(e).__name__}: {e}")
-                    continue
-                x = envpool_res[n]
-                print(f"  N={n:>5} threads={threads:>2} steps/env={steps:>5}: {x['sps_best']:>9.0f} steps/s "
-                      f"({x['sps_median']:.0f})  {FRAMES_PER_STEP * x['sps_best']:>9.0f} frames/s  "
-                      f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}  episodes {x['episodes']}",
-                      flush=True)
-    ref8 = envpool_res.get(REFERENCE_N, {}).get("sps_best")
-
-    # ---- gymnasium -----------------------------------------------------------------------------
+            print(f"EnvPool {envpool.__version__}: Pong-v5, sync (batch_size = num_envs), "
+                  f"num_threads = {args.envpool_threads or 'min(N, nproc)'}, {ENVPOOL_KWARGS}")
     if not args.no_gym:
         import gymnasium
         import ale_py
 
-        print()
-        print(f"gymnasium {gymnasium.__version__} (ale-py {ale_py.__version__}) vector env of "
-              f"AtariPreprocessing(PongNoFrameskip-v4) + FrameStackObservation(4), {args.gym_steps} steps/env/run")
-        for asynchronous in ([False, True] if args.gym_async else [False]):
-            for n in args.gym_num_envs:
-                x = bench_gym(n, args.gym_steps, args.repeats, asynchronous)
-                name = "AsyncVectorEnv" if asynchronous else "SyncVectorEnv"
-                ep = envpool_res.get(n, {}).get("sps_best")
-                print(f"  {name:<14} N={n:>3}: {x['sps_best']:>8.0f} steps/s ({x['sps_median']:.0f})  "
-                      f"{FRAMES_PER_STEP * x['sps_best']:>8.0f} frames/s  x EnvPool@N {_ratio(x['sps_best'], ep)}  "
-                      f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}", flush=True)
+        print(f"gymnasium {gymnasium.__version__} (ale-py {ale_py.__version__}): vector env of "
+              f"AtariPreprocessing(PongNoFrameskip-v4, noop_max=30) + FrameStackObservation(4)")
+    print()
+    print("For each N all systems are set up (jaxpong compiled), warmed up once, then timed in "
+          f"{args.repeats} interleaved rounds (one run of each system per round), so that contention "
+          "hits them alike. jaxpong: VectorEnv(env, N), same-step auto-reset, T steps per compiled "
+          "call (lax.scan). x EP@N = vs EnvPool at the same N; x EP@8 = vs EnvPool at N=8 (both "
+          f"measured in this run, best vs best); x 4400 = vs the brief's EnvPool reference "
+          f"({BRIEF_ENVPOOL_REFERENCE:,.0f} steps/s at N=8)")
+    header = (f"{'system':<26} | {'N':>5} | {'steps/env':>9} | {'steps/s':>9} | {'(median)':>9} | "
+              f"{'frames/s':>9} | {'x EP@N':>7} | {'x EP@8':>7} | {'x 4400':>7} | {'compile s':>9} | "
+              f"{'cores':>5} | {'other':>5} | {'episodes':>8}")
+    print(header)
+    print("-" * len(header), flush=True)
 
-    # ---- jaxpong -------------------------------------------------------------------------------
-    if not args.no_jax:
-        print()
-        print(f"jaxpong, VectorEnv(env, N) (same-step auto-reset) inside lax.scan, T steps per call, "
-              f"{args.repeats} timed calls; x EP@N = vs EnvPool at the same N, x EP@8 = vs EnvPool at N=8 "
-              f"(measured in this run), x 4400 = vs the brief's EnvPool reference (4,400 steps/s)")
-        header = (f"{'env':<17} | {'N':>5} | {'T':>4} | {'steps/s':>9} | {'(median)':>9} | {'frames/s':>9} | "
-                  f"{'x EP@N':>7} | {'x EP@8':>7} | {'x 4400':>7} | {'compile s':>9} | {'1st call s':>10} | "
-                  f"{'cores':>5} | {'other':>5} | {'episodes':>8}")
-        print(header)
-        print("-" * len(header))
-        for name, (env, params) in jax_envs().items():
-            if args.only and name != args.only:
-                continue
-            for n in num_envs:
+    ep_list = sorted(set(num_envs) | {REFERENCE_N}) if envpool is not None else []
+    all_n = sorted(set(num_envs) | set(ep_list) | (set() if args.no_gym else set(args.gym_num_envs)))
+    ref8 = None
+    for n in all_n:
+        runners = []
+        if n in ep_list:
+            threads = args.envpool_threads or min(n, nproc)
+            steps = max(args.envpool_total_steps // n, 16 if args.quick else 64)
+            try:
+                runners.append((f"EnvPool (threads={threads})", EnvPoolRunner(envpool, n, steps, threads)))
+            except Exception as e:  # a broken binary on this machine: say so, go on
+                print(f"EnvPool N={n} failed: {type(e).__name__}: {e}")
+        if not args.no_gym and n in args.gym_num_envs:
+            runners.append(("gymnasium SyncVectorEnv", GymRunner(n, args.gym_steps, False)))
+            if args.gym_async:
+                runners.append(("gymnasium AsyncVectorEnv", GymRunner(n, args.gym_steps, True)))
+        if not args.no_jax and n in num_envs:
+            for name, (env, params) in jax_envs().items():
+                if args.only and name != args.only:
+                    continue
                 t = args.steps or default_steps(n, args.total_steps)
-                x = bench_jax(env, params, n, t, args.repeats)
-                ep = envpool_res.get(n, {}).get("sps_best")
-                print(f"{name:<17} | {n:>5} | {t:>4} | {x['sps_best']:>9.0f} | {x['sps_median']:>9.0f} | "
-                      f"{FRAMES_PER_STEP * x['sps_best']:>9.0f} | {_ratio(x['sps_best'], ep)} | "
-                      f"{_ratio(x['sps_best'], ref8)} | {_ratio(x['sps_best'], BRIEF_ENVPOOL_REFERENCE)} | "
-                      f"{x['compile_s']:>9.2f} | {x['first_s']:>10.2f} | {x['own_cores']:>5.2f} | "
-                      f"{x['other_cores']:>5.2f} | {x['episodes']:>8}", flush=True)
+                runners.append((f"jaxpong {name}", JaxRunner(env, params, n, t)))
+        for _, r in runners:
+            r.warm_up()
+        runs = {name: [] for name, _ in runners}
+        for _ in range(args.repeats):
+            for name, r in runners:
+                runs[name].append(r.run())
+        results = {name: summarize(r.steps, runs[name]) for name, r in runners}
+        ep = next((results[name]["sps_best"] for name, _ in runners if name.startswith("EnvPool")), None)
+        if n == REFERENCE_N:
+            ref8 = ep
+        for name, r in runners:
+            x = results[name]
+            compile_s = f"{r.compile_s:>9.2f}" if hasattr(r, "compile_s") else f"{'-':>9}"
+            print(f"{name:<26} | {n:>5} | {r.steps_per_env:>9} | {x['sps_best']:>9.0f} | {x['sps_median']:>9.0f} | "
+                  f"{FRAMES_PER_STEP * x['sps_best']:>9.0f} | {_ratio(x['sps_best'], ep)} | "
+                  f"{_ratio(x['sps_best'], ref8)} | {_ratio(x['sps_best'], BRIEF_ENVPOOL_REFERENCE)} | "
+                  f"{compile_s} | {x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | {r.episodes:>8}", flush=True)
+            r.close()
 
     # ---- profile -------------------------------------------------------------------------------
     if not args.no_profile:

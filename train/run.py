@@ -27,7 +27,7 @@ from train import checkpoint, metrics, plots
 from train.checkpoint import CheckpointError, atomic_write
 from train.config import Config, add_arguments, from_args
 
-RESUMABLE_FLAGS = ("total_steps",)
+RESUMABLE_FLAGS = ("total_steps", "gif_frames", "checkpoint_every")  # none of them changes the trajectory
 
 
 class RunError(Exception):

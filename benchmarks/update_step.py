@@ -1,0 +1,554 @@
+"""Time per DQN update (batch 32, Nature CNN, 84x84x4 uint8, Double DQN + n-step targets, Huber,
+Adam, clip 10): this project's jitted JAX update against the same update in PyTorch, on this CPU.
+
+JAX variants (``--variants``), each ``NETWORK:MODE``:
+
+* NETWORK ``patch``   ``train.network.NatureQNetwork`` (PatchConv: space-to-depth + slices + matmul),
+  the trainer's network;
+  ``linen``   the same network with ``flax.linen.Conv`` (XLA convolutions), NHWC;
+  ``nchw``    PatchConv whose first space-to-depth reads the (B, 4, 84, 84) frames directly
+  (one transpose instead of moveaxis + reshape + moveaxis), 1/255 folded into the first kernel;
+  ``bf16``    PatchConv with bfloat16 matmul operands (f32 accumulation, f32 params and Adam).
+* MODE ``single``  one jitted call per update (``block_until_ready`` each);
+  ``scan``    ``lax.scan`` of K updates in one jitted call (carry: params, target params,
+  optimizer state; xs: K different batches), the way ``train/loop.py`` runs it;
+  ``cond``    like ``scan`` plus what ``train/loop.py``'s ``maybe_update`` wraps around the update
+  (``lax.cond`` on a traced flag, the hard target copy as ``jnp.where``).
+  Time per update = call time / K.
+
+PyTorch variants: ``torch`` (eager, f32, NCHW), ``torch-cl`` (channels_last), ``torch-bf16``
+(CPU autocast to bfloat16), ``torch-compile`` (``torch.compile`` of the whole update, skipped if it
+fails or takes longer than ``--compile-timeout``). ``torch.set_num_threads(--threads)``, default
+``os.cpu_count()``.
+
+Every variant is compiled / warmed up first (compile time reported separately: ``lower().compile()``
+for JAX, first calls for torch). Then ``--rounds`` rounds, each timing every variant once for about
+``--block-s`` seconds, interleaved, so that load from other processes hits all variants alike. Per
+variant the median (and best) ms/update over rounds is printed, plus the median over rounds of its
+ratio to ``torch`` measured in the same round (robust to drift on a shared machine). The final line
+is ``ratio jax/torch: X`` = ``patch:scan`` (the trainer's setting) over ``torch``.
+
+``--xla-flags`` sets ``XLA_FLAGS`` before jax is imported. ``--sweep`` runs this script once per
+setting of a built-in list of XLA flags and batch sizes (each child measures ``patch:scan`` and
+``torch`` side by side, so each child's ratio is normalised by its own torch time).
+
+    PYTHONPATH=. python benchmarks/update_step.py                     # full comparison
+    PYTHONPATH=. python benchmarks/update_step.py --quick             # smoke run
+    PYTHONPATH=. python benchmarks/update_step.py --sweep             # XLA flags / batch sweep
+    PYTHONPATH=. python benchmarks/update_step.py --xla-flags=--xla_cpu_use_xnnpack=true --variants patch:scan torch
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+DEFAULT_VARIANTS = [
+    "patch:single", "patch:scan", "patch:cond",
+    "linen:single", "linen:scan",
+    "nchw:scan", "bf16:scan",
+    "torch", "torch-1t", "torch-1t-cl", "torch-1t-bf16", "torch-compile", "torch-1t-compile",
+]
+
+# (label, XLA_FLAGS, extra args) for --sweep.
+SWEEP = [
+    ("default", "", []),
+    ("no multi-thread eigen", "--xla_cpu_multi_thread_eigen=false", []),
+    ("xnnpack", "--xla_cpu_use_xnnpack=true", []),
+    ("xnn fusion dot", "--xla_cpu_experimental_xnn_fusion_type=dot", []),
+    ("xnn fusion dot,eltwise,reduce", "--xla_cpu_experimental_xnn_fusion_type=dot,eltwise,reduce", []),
+    ("xnn graph fusion greedy", "--xla_cpu_experimental_xnn_graph_fusion_mode=XNN_GRAPH_FUSION_MODE_GREEDY", []),
+    ("ynn fusion dot", "--xla_cpu_experimental_ynn_fusion_type=dot", []),
+    ("onednn", "--xla_cpu_use_onednn=true", []),
+    ("onednn fusion dot", "--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_fusion_type=dot", []),
+    ("onednn custom call", "--xla_cpu_use_onednn=true --xla_cpu_experimental_onednn_custom_call=true", []),
+    ("fast math", "--xla_cpu_enable_fast_math=true", []),
+    ("prefer vector width 512", "--xla_cpu_prefer_vector_width=512", []),
+    ("legacy runtime (thunks off)", "--xla_cpu_use_thunk_runtime=false", []),
+    ("no fusion emitters", "--xla_cpu_use_fusion_emitters=false", []),
+    ("batch 64 (default flags)", "", ["--batch", "64"]),
+    ("batch 128 (default flags)", "", ["--batch", "128"]),
+    ("1 thread (taskset, torch 1 thread)", "", ["--threads", "1", "--taskset", "0"]),
+]
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variants", nargs="+", default=None, help=f"default: {' '.join(DEFAULT_VARIANTS)}")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--scan-k", type=int, default=16, help="updates per lax.scan call")
+    p.add_argument("--linen-scan-k", type=int, default=4, help="K for linen:scan / linen:cond (slow on XLA CPU)")
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--block-s", type=float, default=1.5, help="seconds per variant per round (at least one call)")
+    p.add_argument("--threads", type=int, default=os.cpu_count(), help="torch.set_num_threads")
+    p.add_argument("--taskset", default=None, help="pin this process to these CPUs (e.g. '0'): limits XLA's threads too")
+    p.add_argument("--xla-flags", default=None, help="XLA_FLAGS for this run (set before jax is imported)")
+    p.add_argument("--compile-timeout", type=float, default=240.0, help="seconds allowed for torch.compile")
+    p.add_argument("--sweep", action="store_true", help="run the built-in XLA flag / batch sweep in child processes")
+    p.add_argument("--quick", action="store_true", help="smoke run: 2 rounds, short blocks, fewer variants")
+    p.add_argument("--json", default=None, help="also write results as JSON to this path")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.rounds, args.block_s, args.scan_k = 2, 0.3, 4
+        if args.variants is None:
+            args.variants = ["patch:single", "patch:scan", "linen:single", "torch", "torch-1t"]
+    if args.variants is None:
+        args.variants = list(DEFAULT_VARIANTS)
+    return args
+
+
+ARGS = parse_args()
+if ARGS.taskset is not None:
+    os.sched_setaffinity(0, {int(c) for c in ARGS.taskset.split(",")})
+if ARGS.xla_flags is not None:
+    os.environ["XLA_FLAGS"] = ARGS.xla_flags
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import flax.linen as nn  # noqa: E402
+import numpy as np  # noqa: E402
+
+from train.network import NatureQNetwork, PatchConv  # noqa: E402
+from train.update import make_optimizer, make_update  # noqa: E402
+
+NUM_ACTIONS = 3
+LR, ADAM_EPS, MAX_GRAD_NORM, HUBER, GAMMA, N_STEP = 1e-4, 1.5e-4, 10.0, 1.0, 0.99, 3
+
+
+# ----------------------------------------------------------------------------------------------
+# Machine facts and load
+# ----------------------------------------------------------------------------------------------
+
+_HZ = os.sysconf("SC_CLK_TCK")
+
+
+def busy_cpu_s() -> float:
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except OSError:
+        return 0.0
+    return (sum(v) - v[3] - v[4]) / _HZ
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine_facts() -> dict:
+    facts = {"nproc": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)), "cpu": cpu_model(),
+             "python": platform.python_version(), "jax": jax.__version__, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")}
+    try:
+        import flax
+        import optax
+        facts["flax"], facts["optax"] = flax.__version__, optax.__version__
+    except ImportError:
+        pass
+    try:
+        import torch
+        facts["torch"] = torch.__version__
+    except ImportError:
+        facts["torch"] = "unavailable"
+    return facts
+
+
+# ----------------------------------------------------------------------------------------------
+# JAX networks
+# ----------------------------------------------------------------------------------------------
+
+
+class LinenQNetwork(nn.Module):
+    """The Nature CNN with ``flax.linen.Conv`` (NHWC), same parameter shapes as NatureQNetwork."""
+
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, obs):
+        x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
+        x = nn.relu(nn.Conv(32, (8, 8), (4, 4), padding="VALID")(x))
+        x = nn.relu(nn.Conv(64, (4, 4), (2, 2), padding="VALID")(x))
+        x = nn.relu(nn.Conv(64, (3, 3), (1, 1), padding="VALID")(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        x = nn.relu(nn.Dense(512)(x))
+        return nn.Dense(self.num_actions)(x)
+
+
+def _patch_conv(x, kernel, bias, k, s, dtype):
+    """PatchConv's computation on an already space-to-depth-folded input (B, hs, ws, s*s*c)."""
+    *lead, hs, ws, _ = x.shape
+    c, f = kernel.shape[2], kernel.shape[3]
+    t = k // s
+    oh, ow = hs - t + 1, ws - t + 1
+    taps = [x[..., a:a + oh, b:b + ow, :] for a in range(t) for b in range(t)]
+    patches = jnp.concatenate(taps, axis=-1)
+    folded = kernel.reshape(t, s, t, s, c, f).transpose(0, 2, 1, 3, 4, 5).reshape(k * k * c, f)
+    out = jnp.matmul(patches.astype(dtype), folded.astype(dtype), preferred_element_type=jnp.float32)
+    return out + bias
+
+
+def _space_to_depth_nhwc(x, s):
+    *lead, h, w, c = x.shape
+    x = x.reshape(*lead, h // s, s, w // s, s, c)
+    return jnp.moveaxis(x, -4, -3).reshape(*lead, h // s, w // s, s * s * c)
+
+
+class FastPatchQNetwork(nn.Module):
+    """PatchConv network, same params as NatureQNetwork; ``nchw``: first fold straight from the
+    (B, C, H, W) frames, 1/255 folded into the first kernel; ``dtype``: matmul operand dtype."""
+
+    num_actions: int
+    nchw_input: bool = True
+    dtype: object = jnp.float32
+
+    @nn.compact
+    def __call__(self, obs):
+        layers = [(32, 8, 4), (64, 4, 2), (64, 3, 1)]
+        if self.nchw_input:
+            b, c, h, w = obs.shape
+            s = 4
+            x = obs.reshape(b, c, h // s, s, w // s, s).transpose(0, 2, 4, 3, 5, 1)  # (b, hs, ws, dy, dx, c)
+            x = x.reshape(b, h // s, w // s, s * s * c).astype(jnp.float32)
+            scale = 1.0 / 255.0
+        else:
+            x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
+            c = x.shape[-1]
+            x = _space_to_depth_nhwc(x, 4)
+            scale = 1.0
+        for i, (f, k, s) in enumerate(layers):
+            if i > 0:
+                c = x.shape[-1]
+                x = _space_to_depth_nhwc(x, s) if s > 1 else x
+            kernel = self.param(f"PatchConv_{i}_kernel", nn.initializers.lecun_normal(), (k, k, c, f))
+            bias = self.param(f"PatchConv_{i}_bias", nn.initializers.zeros, (f,))
+            x = nn.relu(_patch_conv(x, kernel * scale if i == 0 else kernel, bias, k, s, self.dtype))
+        x = x.reshape(x.shape[0], -1)
+        x = nn.relu(nn.Dense(512, dtype=self.dtype)(x).astype(jnp.float32))
+        return nn.Dense(self.num_actions)(x)
+
+
+def make_network(name):
+    if name == "patch":
+        return NatureQNetwork(num_actions=NUM_ACTIONS)
+    if name == "linen":
+        return LinenQNetwork(num_actions=NUM_ACTIONS)
+    if name == "nchw":
+        return FastPatchQNetwork(num_actions=NUM_ACTIONS, nchw_input=True)
+    if name == "bf16":
+        return FastPatchQNetwork(num_actions=NUM_ACTIONS, nchw_input=False, dtype=jnp.bfloat16)
+    raise ValueError(f"unknown network {name!r}")
+
+
+def make_batches(rng: np.random.Generator, k: int, batch: int) -> dict:
+    """``k`` batches stacked on axis 0, as train/buffer.sample returns them."""
+    return {
+        "obs": rng.integers(0, 256, (k, batch, 4, 84, 84), dtype=np.uint8),
+        "next_obs": rng.integers(0, 256, (k, batch, 4, 84, 84), dtype=np.uint8),
+        "actions": rng.integers(0, NUM_ACTIONS, (k, batch), dtype=np.int32),
+        "returns": rng.normal(0, 0.1, (k, batch)).astype(np.float32),
+        "discounts": np.where(rng.random((k, batch)) < 0.05, 0.0, GAMMA**N_STEP).astype(np.float32),
+    }
+
+
+class JaxVariant:
+    def __init__(self, name, batches_np, scan_k):
+        self.name = name
+        net_name, self.mode = name.split(":")
+        network = make_network(net_name)
+        optimizer = make_optimizer(LR, ADAM_EPS, MAX_GRAD_NORM)
+        update = make_update(network.apply, optimizer, True, HUBER)
+        b = batches_np["obs"].shape[1]
+        params = network.init(jax.random.PRNGKey(0), jnp.zeros((1, 4, 84, 84), jnp.uint8))
+        self.carry = (params, jax.tree_util.tree_map(jnp.copy, params), optimizer.init(params))
+        self.k = 1 if self.mode == "single" else scan_k
+        if self.mode == "single":
+            self.batches = [jax.tree_util.tree_map(lambda x, i=i: jnp.asarray(x[i]), batches_np) for i in range(len(batches_np["obs"]))]
+
+            def fn(carry, batch):
+                p, t, o = carry
+                p, o, loss, _ = update(p, t, o, batch)
+                return (p, t, o), loss
+        else:
+            kk = self.k
+            self.batches = [jax.tree_util.tree_map(lambda x: jnp.asarray(x[:kk]), batches_np)]
+
+            if self.mode == "scan":
+                def body(carry, batch):
+                    p, t, o = carry
+                    p, o, loss, _ = update(p, t, o, batch)
+                    return (p, t, o), loss
+            elif self.mode == "cond":
+                def body(carry, batch):
+                    p, t, o, n = carry
+                    ready = n >= 0  # traced: always true, as after learning_starts
+
+                    def do(learner):
+                        p, t, o, n = learner
+                        p, o, loss, _ = update(p, t, o, batch)
+                        n = n + 1
+                        copy = n % 2000 == 0
+                        t = jax.tree_util.tree_map(lambda a, b: jnp.where(copy, a, b), p, t)
+                        return (p, t, o, n), loss
+
+                    return jax.lax.cond(ready, do, lambda l: (l, jnp.float32(jnp.nan)), (p, t, o, n))
+
+                self.carry = self.carry + (jnp.int32(1),)
+            else:
+                raise ValueError(f"unknown mode {self.mode!r}")
+
+            def fn(carry, batches):
+                return jax.lax.scan(body, carry, batches)
+
+        self.batch_size = b
+        t0 = time.perf_counter()
+        self.compiled = jax.jit(fn, donate_argnums=0).lower(self.carry, self.batches[0]).compile()
+        self.compile_s = time.perf_counter() - t0
+        self.i = 0
+        t0 = time.perf_counter()
+        self.call()
+        self.first_call_s = time.perf_counter() - t0
+
+    def call(self):
+        batch = self.batches[self.i % len(self.batches)]
+        self.i += 1
+        self.carry, loss = self.compiled(self.carry, batch)
+        jax.block_until_ready((self.carry, loss))
+        return loss
+
+
+class TorchVariant:
+    def __init__(self, name, batches_np, threads, compile_timeout):
+        import torch
+        import torch.nn as tnn
+        import torch.nn.functional as F
+
+        self.name = name
+        self.k = 1
+        self.torch = torch
+        if name.startswith("torch-1t"):
+            threads = 1
+        self.threads = threads
+        torch.set_num_threads(threads)
+        torch.manual_seed(0)
+        channels_last = "-cl" in name
+        bf16 = "bf16" in name
+
+        def qnet():
+            return tnn.Sequential(
+                tnn.Conv2d(4, 32, 8, 4), tnn.ReLU(), tnn.Conv2d(32, 64, 4, 2), tnn.ReLU(),
+                tnn.Conv2d(64, 64, 3, 1), tnn.ReLU(), tnn.Flatten(), tnn.Linear(3136, 512), tnn.ReLU(),
+                tnn.Linear(512, NUM_ACTIONS))
+
+        online, target = qnet(), qnet()
+        target.load_state_dict(online.state_dict())
+        if channels_last:
+            online, target = online.to(memory_format=torch.channels_last), target.to(memory_format=torch.channels_last)
+        opt = torch.optim.Adam(online.parameters(), lr=LR, eps=ADAM_EPS)
+        self.batches = []
+        for i in range(len(batches_np["obs"])):
+            bt = {k: torch.from_numpy(np.ascontiguousarray(v[i])) for k, v in batches_np.items()}
+            bt["actions"] = bt["actions"].long()
+            self.batches.append(bt)
+        self.batch_size = batches_np["obs"].shape[1]
+
+        def prep(x):
+            x = x.float() / 255.0
+            return x.contiguous(memory_format=torch.channels_last) if channels_last else x
+
+        def update(obs, next_obs, actions, returns, discounts):
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                with torch.no_grad():
+                    nxt = prep(next_obs)
+                    q_next_target = target(nxt).float()
+                    best = online(nxt).argmax(dim=1)
+                    targets = returns + discounts * q_next_target.gather(1, best[:, None])[:, 0]
+                q = online(prep(obs)).float()
+            q_taken = q.gather(1, actions[:, None])[:, 0]
+            loss = F.huber_loss(q_taken, targets, delta=HUBER)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            tnn.utils.clip_grad_norm_(online.parameters(), MAX_GRAD_NORM)
+            opt.step()
+            return loss.detach()
+
+        self.update = update
+        self.compile_s = 0.0
+        if "compile" in name:
+            import signal
+
+            def on_alarm(signum, frame):
+                raise TimeoutError(f"torch.compile took longer than {compile_timeout:.0f} s")
+
+            old = signal.signal(signal.SIGALRM, on_alarm)
+            signal.alarm(int(compile_timeout))
+            try:
+                t0 = time.perf_counter()
+                self.update = torch.compile(update)
+                for _ in range(3):  # compiles forward/backward graphs and the optimizer step
+                    self.call()
+                self.compile_s = time.perf_counter() - t0
+            finally:
+                signal.alarm(0)
+                signal.signal(signal.SIGALRM, old)
+        self.i = 0
+        t0 = time.perf_counter()
+        self.call()
+        self.first_call_s = time.perf_counter() - t0
+        for _ in range(2):
+            self.call()
+
+    def prepare(self):
+        self.torch.set_num_threads(self.threads)
+
+    def call(self):
+        b = self.batches[getattr(self, "i", 0) % len(self.batches)]
+        self.i = getattr(self, "i", 0) + 1
+        return self.update(b["obs"], b["next_obs"], b["actions"], b["returns"], b["discounts"])
+
+
+def time_block(variant, block_s):
+    """(seconds per update, own cores, other cores) over at least one call and about block_s."""
+    if hasattr(variant, "prepare"):
+        variant.prepare()
+    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), busy_cpu_s()
+    calls = 0
+    while True:
+        variant.call()
+        calls += 1
+        wall = time.perf_counter() - t0
+        if wall >= block_s:
+            break
+    own = sum(os.times()[:2]) - own0
+    other = max(busy_cpu_s() - busy0 - own, 0.0)
+    return wall / (calls * variant.k), own / wall, other / wall
+
+
+def run_benchmark(args) -> dict:
+    facts = machine_facts()
+    print("machine:", json.dumps(facts))
+    print(f"batch {args.batch}, scan K {args.scan_k} (linen {args.linen_scan_k}), rounds {args.rounds}, "
+          f"~{args.block_s} s per variant per round, torch threads {args.threads}")
+    rng = np.random.default_rng(0)
+    batches_np = make_batches(rng, max(args.scan_k, args.linen_scan_k, 4), args.batch)
+    variants, skipped = [], {}
+    for name in args.variants:
+        try:
+            if name.startswith("torch"):
+                v = TorchVariant(name, batches_np, args.threads, args.compile_timeout)
+            else:
+                k = args.linen_scan_k if name.startswith("linen:") else args.scan_k
+                v = JaxVariant(name, batches_np, k)
+        except Exception as e:  # noqa: BLE001 -- report and go on without the variant
+            msg = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:200]
+            print(f"  {name:14s} SKIPPED ({msg})")
+            skipped[name] = msg
+            continue
+        variants.append(v)
+        print(f"  {name:14s} compile {v.compile_s:7.2f} s   first call {v.first_call_s * 1e3:9.1f} ms")
+    results = {v.name: [] for v in variants}
+    for r in range(args.rounds):
+        for v in variants:
+            results[v.name].append(time_block(v, args.block_s))
+        print(f"  round {r + 1}/{args.rounds}: " + "  ".join(f"{n} {res[-1][0] * 1e3:.1f}" for n, res in results.items()), flush=True)
+
+    # The torch reference per round: eager f32 NCHW, the faster of nproc threads ('torch') and one
+    # thread ('torch-1t') in that round (on a loaded machine OpenMP threads that lose their core stall).
+    refs = [n for n in ("torch", "torch-1t") if n in results]
+    ref_times = [min(results[n][r][0] for n in refs) for r in range(args.rounds)] if refs else None
+    ref = refs[0] if refs else None
+    rows = {}
+    for v in variants:
+        per = [x[0] for x in results[v.name]]
+        row = {"ms_median": statistics.median(per) * 1e3, "ms_best": min(per) * 1e3,
+               "own_cores": statistics.mean(x[1] for x in results[v.name]),
+               "other_cores": statistics.mean(x[2] for x in results[v.name]),
+               "compile_s": v.compile_s, "first_call_ms": v.first_call_s * 1e3, "k": v.k}
+        if ref:
+            row["vs_torch"] = statistics.median(a[0] / b for a, b in zip(results[v.name], ref_times))
+        rows[v.name] = row
+    print()
+    print(f"{'variant':14s} {'K':>3s} {'compile s':>9s} {'ms/update':>10s} {'best':>8s} {'/torch':>7s} {'cores':>5s} {'other':>5s}")
+    for name, row in rows.items():
+        vs = f"{row['vs_torch']:7.2f}" if "vs_torch" in row else "      -"
+        print(f"{name:14s} {row['k']:3d} {row['compile_s']:9.2f} {row['ms_median']:10.2f} {row['ms_best']:8.2f} {vs} "
+              f"{row['own_cores']:5.2f} {row['other_cores']:5.2f}")
+    for name, msg in skipped.items():
+        print(f"{name:14s} skipped: {msg}")
+    out = {"facts": facts, "batch": args.batch, "rows": rows, "skipped": skipped}
+    if ref:
+        out["torch_ref_ms"] = statistics.median(ref_times) * 1e3
+    if "patch:scan" in rows and ref:
+        out["ratio"] = rows["patch:scan"]["vs_torch"]
+        print(f"\n(ms/update = median over rounds; /torch = median over rounds of the ratio to the torch reference of the "
+              f"same round: the faster of {' and '.join(refs)} (eager f32), median {out['torch_ref_ms']:.2f} ms; "
+              f"cores = CPU time of this process / wall; other = CPU use of the rest of the machine)")
+        print(f"ratio jax/torch: {out['ratio']:.2f}")
+    return out
+
+
+def run_sweep(args) -> dict:
+    print(f"XLA flag / batch sweep: each child runs patch:scan and torch side by side "
+          f"({args.rounds} rounds x {args.block_s} s); 'jax/torch' is normalised by the child's own torch time.")
+    base = [sys.executable, os.path.abspath(__file__), "--variants", "patch:scan", "torch", "torch-1t",
+            "--rounds", str(args.rounds), "--block-s", str(args.block_s), "--scan-k", str(args.scan_k)]
+    rows = []
+    for label, flags, extra in SWEEP:
+        path = f"/tmp/update_step_sweep_{os.getpid()}.json"
+        cmd = base + [f"--xla-flags={flags}", "--json", path] + extra
+        if "--threads" not in extra:
+            cmd += ["--threads", str(args.threads)]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0 or not os.path.exists(path):
+            err = (proc.stderr.strip().splitlines() or ["?"])[-1][:150]
+            print(f"  {label:36s} FAILED: {err}", flush=True)
+            rows.append({"label": label, "flags": flags, "error": err})
+            continue
+        with open(path) as f:
+            res = json.load(f)
+        os.remove(path)
+        jr, tr = res["rows"].get("patch:scan"), res["rows"].get("torch")
+        if jr is None or tr is None:
+            print(f"  {label:36s} FAILED: {res.get('skipped')}", flush=True)
+            rows.append({"label": label, "flags": flags, "error": str(res.get("skipped"))})
+            continue
+        b = res["batch"]
+        row = {"label": label, "flags": flags, "batch": b, "jax_ms": jr["ms_median"], "torch_ms": res["torch_ref_ms"],
+               "ratio": jr["vs_torch"], "compile_s": jr["compile_s"], "other": jr["other_cores"]}
+        rows.append(row)
+        print(f"  {label:36s} batch {b:3d}  jax {row['jax_ms']:7.1f} ms  torch {row['torch_ms']:7.1f} ms  "
+              f"jax/torch {row['ratio']:5.2f}  compile {row['compile_s']:5.1f} s  other {row['other']:.2f}  ({wall:.0f} s)", flush=True)
+    print()
+    print(f"{'setting':36s} {'batch':>5s} {'jax ms':>8s} {'torch ms':>8s} {'jax/torch':>9s} {'us/sample jax':>13s} {'compile s':>9s}")
+    for row in rows:
+        if "error" in row:
+            print(f"{row['label']:36s} failed: {row['error']}")
+            continue
+        print(f"{row['label']:36s} {row['batch']:5d} {row['jax_ms']:8.1f} {row['torch_ms']:8.1f} {row['ratio']:9.2f} "
+              f"{row['jax_ms'] * 1e3 / row['batch']:13.0f} {row['compile_s']:9.1f}")
+    return {"sweep": rows}
+
+
+def main():
+    args = ARGS
+    out = run_sweep(args) if args.sweep else run_benchmark(args)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
