@@ -295,3 +295,17 @@ def test_evaluate_prints_scores_and_the_mean_line(full_run):
     lines = ev.stdout.strip().splitlines()
     assert lines[0].startswith("episode 1: score ") and lines[-1].startswith("mean score: ")
     assert lines[-1].endswith("over 2 episodes (jaxpong)")
+
+
+def test_analysis_notebook_runs_on_a_tiny_run(full_run, monkeypatch):
+    import nbformat
+    from nbclient import NotebookClient
+
+    out, _ = full_run
+    monkeypatch.setenv("JAXPONG_RUN_DIR", str(out))
+    monkeypatch.setenv("PYTHONPATH", str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    nb = nbformat.read(ROOT / "notebooks" / "analysis.ipynb", as_version=4)
+    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "episodes" in text and "Q snapshots:" in text
+    assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
