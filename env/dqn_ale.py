@@ -55,8 +55,12 @@ class AlePongDQN:
     """Real ALE Pong with jaxpong's PongDQN-v0 observations and actions; rewards are ALE's raw ones."""
 
     def __init__(self, settings: PipelineSettings, repeat_action_probability: float = 0.0):
-        import ale_py
-        import gymnasium as gym
+        try:
+            import ale_py
+            import cv2  # noqa: F401
+            import gymnasium as gym
+        except ImportError as e:
+            raise ValueError(f"the ALE backend needs gymnasium, ale-py and opencv ({e}): pip install -e '.[ale]'") from None
 
         gym.register_envs(ale_py)
         self.settings = settings
