@@ -21,6 +21,7 @@ import numpy as np
 
 from jaxpong import env as jenv
 from jaxpong import render
+from jaxpong.core import select_tree
 from jaxpong.state import PADDLE_DEFAULT, PADDLE_DELTA, PADDLE_MAX, PADDLE_MIN, EnvState
 
 # RAM byte mirrored by each EnvState field (signed bytes are stored as 8-bit two's complement).
@@ -232,7 +233,7 @@ def _rollout(state: EnvState, actions, n, params):
         advanced, reward, terminated, _, _ = jenv.step_state(state, action, params)
         ram = jnp.stack([getattr(advanced, k) & 255 for k in _RAM_FIELD_NAMES])
         out = (render.render(advanced), reward, terminated, ram)
-        return _select(i < n, advanced, state), out
+        return select_tree(i < n, advanced, state), out
 
     return jax.lax.scan(frame, state, (actions, jnp.arange(actions.shape[0])))
 
@@ -341,7 +342,3 @@ def _frames_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Per frame, whether two uint8 frame stacks differ (compared 8 bytes at a time)."""
     n = a.shape[0]
     return (a.reshape(n, -1).view(np.uint64) != b.reshape(n, -1).view(np.uint64)).any(axis=1)
-
-
-def _select(pred, a, b):
-    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
