@@ -351,31 +351,33 @@ class AtariPreprocessing(Environment):
     def transition(self, key, state: PreprocessingState, action, params):
         keys = jax.random.split(key, self.frame_skip)
 
-        def frame(carry, inputs):
-            inner, pooled, previous, reward, done, agg = carry
-            i, k = inputs
+        def advance(carry, k):
+            """One emulated frame, skipped once the episode has ended inside this step."""
+            inner, reward, done, agg = carry
             stepped, r, terminated, truncated, info = self.env.step_state(k, inner, action, params)
             inner = select_tree(done, inner, stepped)
             reward = reward + jnp.where(done, 0.0, r)
-            agg = {key: agg[key] + jnp.where(done, 0, info[key]) for key in agg}
+            agg = {name: agg[name] + jnp.where(done, 0, info[name]) for name in agg}
             ends = ~done & (terminated | truncated)
-            # gymnasium breaks out of the loop before grabbing the frame that ended the episode.
-            grab = ~done & ~ends
-            if self.frame_skip >= 2:
-                grab_prev = grab & (i == self.frame_skip - 2)
-                previous = jnp.where(grab_prev, self._frame(inner), previous)
-            grab_last = grab & (i == self.frame_skip - 1)
-            pooled = jnp.where(grab_last, self._frame(inner), pooled)
-            return (inner, pooled, previous, reward, done | ends, agg), (terminated, truncated)
+            return (inner, reward, done | ends, agg), (~done & ~ends, terminated, truncated)
 
-        init = (state.inner, state.pooled, state.previous, jnp.float32(0), jnp.bool_(False), _frame_info_zero())
-        (inner, pooled, previous, reward, _, agg), (term, trunc) = jax.lax.scan(
-            frame, init, (jnp.arange(self.frame_skip), keys)
-        )
+        # The frames gymnasium does not keep are emulated in a scan without drawing; only the last
+        # two are drawn (in grayscale), and only into the buffer gymnasium grabs them into. It
+        # breaks out of the loop before grabbing the frame that ended the episode.
+        carry = (state.inner, jnp.float32(0), jnp.bool_(False), _frame_info_zero())
+        if self.frame_skip > 2:
+            carry, _ = jax.lax.scan(advance, carry, keys[: self.frame_skip - 2])
+        previous, pooled = state.previous, state.pooled
+        if self.frame_skip >= 2:
+            carry, (grab, _, _) = advance(carry, keys[self.frame_skip - 2])
+            previous = jnp.where(grab, self._frame(carry[0]), previous)
+        carry, (grab, term, trunc) = advance(carry, keys[self.frame_skip - 1])
+        pooled = jnp.where(grab, self._frame(carry[0]), pooled)
+        inner, reward, _, agg = carry
         if self.frame_skip > 1:
             pooled = jnp.maximum(pooled, previous)  # in place, as gymnasium's np.maximum(out=buf[0])
         # Once the episode ends the inner state is frozen, so the last frame's flags are the step's.
-        terminated, truncated = term[-1], trunc[-1]
+        terminated, truncated = term, trunc
         info = game_info(self.env.game_state(inner)) | agg | {"raw_reward": reward}
         new_state = PreprocessingState(inner=inner, pooled=pooled, previous=previous)
         return self._observation(pooled), new_state, reward, terminated, truncated, info
