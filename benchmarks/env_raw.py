@@ -151,6 +151,9 @@ def summarize(frames: int, runs):
         "fps_median": frames / statistics.median(walls),
         "own_cores": own,
         "other_cores": other,
+        # frames per second of this process's CPU time, in the best run: less sensitive to
+        # contention than wall-clock frames/s, and fair between 1-core ALE and multi-core XLA.
+        "fps_per_cpu_s": frames / min(walls) / max(own, 1e-9),
     }
 
 
@@ -316,8 +319,9 @@ def main(argv=None):
     dev = jax.devices()[0]
     print(f"jaxpong {git_rev()} | jax {jax.__version__} on {dev.platform} ({dev.device_kind}) | "
           f"nproc {os.cpu_count()} | CPU {cpu_model()}")
-    print("frames/s: best of the timed runs (median in brackets); during the best run, 'cores' = "
-          "CPU cores this process used, 'other' = cores other processes kept busy (contention)")
+    print("frames/s: best of the timed runs (median in brackets). Of the best run: f/CPU-s = "
+          "frames per second of this process's CPU time; 'cores' = CPU cores this process used; "
+          "'other' = cores other processes kept busy (contention)")
 
     ale_fps = None
     if not args.no_ale:
@@ -332,15 +336,16 @@ def main(argv=None):
         for name, x in (("gymnasium ALE/Pong-v5, frameskip=1, rap=0", g),
                         ("raw ale.act + getScreenRGB loop", r)):
             print(f"  {name:<42} {x['fps_best']:>8.0f} frames/s ({x['fps_median']:.0f})  "
-                  f"cores {x['own_cores']:.2f}  other {x['other_cores']:.2f}  runs {x['runs']}")
+                  f"{x['fps_per_cpu_s']:.0f} frames/CPU-s  cores {x['own_cores']:.2f}  "
+                  f"other {x['other_cores']:.2f}  runs {x['runs']}")
 
     print()
     what = "env.step_state (NO render)" if args.no_render else "env.step (RGB obs every frame)"
     print(f"jaxpong {what}, vmap over N envs inside lax.scan, "
           f"'runs' timed calls per N; x ALE = vs gymnasium ALE single env (best vs best)")
     header = (f"{'N envs':>6} | {'frames/env':>10} | {'frames/s':>9} | {'(median)':>9} | "
-              f"{'x ALE':>6} | {'compile s':>9} | {'1st call s':>10} | {'cores':>5} | {'other':>5} | "
-              f"{'runs':>4} | {'episodes':>8}")
+              f"{'x ALE':>6} | {'compile s':>9} | {'1st call s':>10} | {'f/CPU-s':>8} | "
+              f"{'cores':>5} | {'other':>5} | {'runs':>4} | {'episodes':>8}")
     print(header)
     print("-" * len(header))
     for n in num_envs:
@@ -350,7 +355,8 @@ def main(argv=None):
         ratio = f"{x['fps_best'] / ale_fps:6.2f}" if ale_fps else f"{'-':>6}"
         print(f"{n:>6} | {frames:>10} | {x['fps_best']:>9.0f} | {x['fps_median']:>9.0f} | "
               f"{ratio} | {x['compile_s']:>9.2f} | {x['first_s']:>10.2f} | "
-              f"{x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | {x['runs']:>4} | {x['episodes']:>8}",
+              f"{x['fps_per_cpu_s']:>8.0f} | {x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | "
+              f"{x['runs']:>4} | {x['episodes']:>8}",
               flush=True)
 
 

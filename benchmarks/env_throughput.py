@@ -57,7 +57,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpong
-from jaxpong import render
 from jaxpong.vector import VectorEnv
 from jaxpong.wrappers import AtariEnv, AtariParams, AtariPreprocessing, FrameStackObservation
 
@@ -362,24 +361,22 @@ def _time_component(step, init, num_envs: int, num_steps: int, repeats: int) -> 
 
 
 def profile_components(num_envs: int, num_steps: int, repeats: int):
-    """Rows ``(name, description, result)``: the pieces of a PongDQN-v0 agent step, each timed alone
-    (vmapped over ``num_envs``, ``num_steps`` per call), per env-step in microseconds."""
+    """Rows ``(name, description, result)``, per env-step in microseconds: the game logic alone, the
+    full VectorEnv step, and one reset of all N envs (the branch the auto-reset takes when any env is
+    done). Rendering and the resize timed alone, outside the pipeline, came out 5-10x slower than
+    inside it (XLA fuses them differently), so their cost is taken from the trace instead."""
     dqn, params = jaxpong.make("PongDQN-v0")
     stack_env = dqn  # FrameStackObservation
     shaping = stack_env.env  # RewardShaping
     subset = shaping.env  # ActionSubset
     prep = subset.env  # AtariPreprocessing (with crop)
     atari = prep.env  # AtariEnv(frameskip=1)
-    gym_like, gym_params = jax_envs()["AtariPrep+Stack4"]
-    top, bottom, left, right = prep.crop
     n = num_envs
     v = jax.vmap
     keys_of = lambda k: jax.random.split(k, n)  # noqa: E731
 
     _, inner0 = jax.jit(v(lambda k: prep.initial(k, params)))(keys_of(jax.random.key(3)))
-    games0 = inner0.inner.game
     atari0 = inner0.inner
-    frames0 = jax.jit(v(render.render_grayscale))(games0)
     rows = []
 
     def actions(key, k=6):
@@ -401,68 +398,7 @@ def profile_components(num_envs: int, num_steps: int, repeats: int):
     rows.append(("logic x4", "4 frames of game logic (AtariEnv.step_state), no drawing",
                  _time_component(logic, atari0, n, num_steps, repeats)))
 
-    # 2. grayscale render of one / two frames (states perturbed every step so nothing is hoisted).
-    def perturb(games, i):
-        return games.replace(ball_y=(games.ball_y + i) % 200, player_y=(games.player_y + i) % 200)
-
-    def render1(key, games, i):
-        return games, v(render.render_grayscale)(perturb(games, i))
-
-    def render2_pool(key, games, i):
-        a = v(render.render_grayscale)(perturb(games, i))
-        b = v(render.render_grayscale)(perturb(games, i + 1))
-        return games, jnp.maximum(a, b)
-
-    rows.append(("render gray x1", "render_grayscale of one 210x160 frame",
-                 _time_component(render1, games0, n, num_steps, repeats)))
-    rows.append(("render gray x2 + max", "2 renders + max-pool (what a frame-skip-4 step needs)",
-                 _time_component(render2_pool, games0, n, num_steps, repeats)))
-
-    # 3. resize: crop + INTER_AREA 160x160 -> 84x84 (PongDQN) and 210x160 -> 84x84 (gymnasium's).
-    def resize_crop(key, frames, i):
-        f = frames ^ (i & 1).astype(jnp.uint8)
-        return frames, v(lambda x: prep._observation(x))(f)
-
-    gym_prep = gym_like.env
-
-    def resize_full(key, frames, i):
-        f = frames ^ (i & 1).astype(jnp.uint8)
-        return frames, v(lambda x: gym_prep._observation(x))(f)
-
-    rows.append((f"resize {bottom - top}x{right - left}->84", "crop + AtariPreprocessing._observation",
-                 _time_component(resize_crop, frames0, n, num_steps, repeats)))
-    rows.append(("resize 210x160->84", "AtariPreprocessing._observation, no crop",
-                 _time_component(resize_full, frames0, n, num_steps, repeats)))
-
-    # 4. frame stack: shift the (4, 84, 84) stack and append a frame.
-    stack0 = jnp.zeros((n, 4, 84, 84), jnp.uint8)
-
-    def stack_shift(key, stack, i):
-        new = (stack[:, -1] + jnp.uint8(1))[:, None]
-        stack = jnp.concatenate([stack[:, 1:], new], axis=1)
-        return stack, stack
-
-    rows.append(("frame stack", "concatenate(stack[1:], obs)", _time_component(stack_shift, stack0, n,
-                                                                               num_steps, repeats)))
-
-    # 5. whole transitions, inner to outer, no auto-reset (episodes that end stay frozen).
-    def transition_of(e, k_actions):
-        def step(key, st, i):
-            k_a, k_s = jax.random.split(key)
-            obs, st, r, *_ = v(e.transition, in_axes=(0, 0, 0, None))(keys_of(k_s), st, actions(k_a, k_actions),
-                                                                      params)
-            return st, (obs, r)
-
-        return step
-
-    _, prep_state = jax.jit(v(lambda k: prep.initial(k, params)))(keys_of(jax.random.key(4)))
-    rows.append(("AtariPreprocessing.transition", "crop, no stack/shaping (6 actions)",
-                 _time_component(transition_of(prep, 6), prep_state, n, num_steps, repeats)))
-    _, dqn_state = jax.jit(v(lambda k: dqn.initial(k, params)))(keys_of(jax.random.key(5)))
-    rows.append(("PongDQN-v0 .transition", "+ action subset, shaping, stack; no auto-reset",
-                 _time_component(transition_of(dqn, 3), dqn_state, n, num_steps, repeats)))
-
-    # 6. VectorEnv: the full step with same-step auto-reset (the headline), and one reset of all N.
+    # 2. VectorEnv: the full step with same-step auto-reset (the headline), and one reset of all N.
     venv = VectorEnv(dqn, n)
     _, vstate = jax.jit(venv.initial)(jax.random.key(6), params)
 
@@ -517,7 +453,29 @@ def _hlo_sources(hlo_text: str) -> dict:
     return out
 
 
-def trace_profile(env, params, num_envs: int, num_steps: int, top: int = 14):
+TRACE_CATEGORIES = (  # (category, substrings of the op's source), first match wins
+    ("loop/cond thunks (frame-skip scan, no-op loop, reset cond)", ("while (", "cond (")),
+    ("resize, horizontal pass (AreaResize)", ("AreaResize",)),
+    ("resize vertical pass + frame stack (one fusion)", ("FrameStackObservation",)),
+    ("render grayscale (+ the frame-skip loop's selects)", ("render.py", "transition.<locals>.frame")),
+    ("max-pool", ("max (wrappers.py",)),
+    ("benchmark's obs checksum", ("env_throughput.py:1",)),
+    ("auto-reset, state selects (vector.py, core.py)", ("vector.py", "core.py")),
+    ("game logic (game.py, env.py, shaping)", ("game.py", "env.py", "shaping.py", "AtariEnv")),
+)
+
+
+def trace_categories(rows):
+    """``{category: seconds}`` over trace rows (see ``TRACE_CATEGORIES``; the rest is 'other ops')."""
+    out = {c: 0.0 for c, _ in TRACE_CATEGORIES}
+    out["other ops"] = 0.0
+    for _, _, secs, src in rows:
+        cat = next((c for c, keys in TRACE_CATEGORIES if any(k in src for k in keys)), "other ops")
+        out[cat] += secs
+    return out
+
+
+def trace_profile(env, params, num_envs: int, num_steps: int, top: int | None = None):
     """Per-HLO-op time of one compiled VectorEnv rollout call from a ``jax.profiler`` trace (XLA:CPU
     emits one event per thunk: a fusion, a copy, a loop's condition...). Returns
     ``(wall_s, rows)`` with rows ``(name, calls, total_s, source)``, the most expensive first."""
@@ -717,8 +675,8 @@ def main(argv=None):
     if not args.no_profile:
         n, t = args.profile_num_envs, args.profile_steps
         print()
-        print(f"Where a PongDQN-v0 step's time goes: each component alone, vmap N={n}, {t} steps per call, "
-              f"best of {args.repeats}; us/step = microseconds per env-step (per env per agent step)")
+        print(f"Where a PongDQN-v0 step's time goes, vmap N={n}, {t} steps per call, best of {args.repeats}; "
+              f"us/step = microseconds per env-step (per env per agent step)")
         rows = profile_components(n, t, args.repeats)
         total = next(r for name, _, r in rows if name.startswith("VectorEnv(PongDQN)"))["us_per_step"]
         header = f"{'component':<32} | {'us/step':>8} | {'% of step':>9} | {'alone: steps/s':>14} | description"
@@ -731,9 +689,21 @@ def main(argv=None):
         dqn, params = jax_envs()["PongDQN-v0"]
         wall, ops = trace_profile(dqn, params, n, t)
         print()
+        cats = trace_categories(ops)
+        busy = sum(cats.values())
         print(f"jax.profiler trace of one VectorEnv(PongDQN-v0) rollout call, N={n}, T={t}: {wall:.2f} s wall "
-              f"({wall / (n * t) * 1e6:.1f} us/step); the most expensive XLA ops (per-thunk events), source "
-              f"= the jaxpong line the op came from")
+              f"({wall / (n * t) * 1e6:.1f} us/step), {busy:.2f} s inside XLA ops; by component:")
+        header = f"{'component':<52} | {'us/step':>8} | {'% wall':>6}"
+        print(header)
+        print("-" * len(header))
+        for cat, secs in sorted(cats.items(), key=lambda kv: -kv[1]):
+            print(f"{cat:<52} | {secs / (n * t) * 1e6:>8.2f} | {100 * secs / wall:>5.1f}%")
+        rest = max(wall - busy, 0.0)
+        print(f"{'outside ops (loop control, dispatch, waits)':<52} | {rest / (n * t) * 1e6:>8.2f} | "
+              f"{100 * rest / wall:>5.1f}%")
+        ops = ops[:14]
+        print()
+        print("the most expensive XLA ops (per-thunk events); source = the line the op came from")
         header = f"{'HLO op':<34} | {'calls':>5} | {'us/step':>8} | {'% wall':>6} | source"
         print(header)
         print("-" * len(header))
