@@ -6,6 +6,8 @@ JAX variants (``--variants``), each ``NETWORK:MODE``:
 * NETWORK ``patch``   ``train.network.NatureQNetwork`` (PatchConv: space-to-depth + slices + matmul),
   the trainer's network;
   ``linen``   the same network with ``flax.linen.Conv`` (XLA convolutions), NHWC;
+  ``cvjp``    ``lax.conv`` forward with a hand-written VJP made of two canonical convolutions
+  (``canonical_conv`` below: fast inside ``lax.scan`` too; checked against autodiff at start);
   ``nchw``    PatchConv whose first space-to-depth reads the (B, 4, 84, 84) frames directly
   (one transpose instead of moveaxis + reshape + moveaxis), 1/255 folded into the first kernel;
   ``bf16``    PatchConv with bfloat16 matmul operands (f32 accumulation, f32 params and Adam).
@@ -41,6 +43,7 @@ setting of a built-in list of XLA flags and batch sizes (each child measures ``p
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -52,6 +55,7 @@ import time
 DEFAULT_VARIANTS = [
     "patch:single", "patch:scan", "patch:cond",
     "linen:single", "linen:scan",
+    "cvjp:single", "cvjp:scan", "cvjp:cond",
     "nchw:scan", "bf16:scan",
     "torch", "torch-1t", "torch-1t-cl", "torch-1t-bf16", "torch-compile", "torch-1t-compile",
 ]
@@ -91,6 +95,7 @@ def parse_args(argv=None):
     p.add_argument("--xla-flags", default=None, help="XLA_FLAGS for this run (set before jax is imported)")
     p.add_argument("--compile-timeout", type=float, default=240.0, help="seconds allowed for torch.compile")
     p.add_argument("--sweep", action="store_true", help="run the built-in XLA flag / batch sweep in child processes")
+    p.add_argument("--sweep-only", nargs="+", default=None, help="only the sweep settings whose label contains one of these")
     p.add_argument("--quick", action="store_true", help="smoke run: 2 rounds, short blocks, fewer variants")
     p.add_argument("--json", default=None, help="also write results as JSON to this path")
     args = p.parse_args(argv)
@@ -103,10 +108,12 @@ def parse_args(argv=None):
     return args
 
 
-ARGS = parse_args()
-if ARGS.taskset is not None:
+# Parsed before jax is imported, since XLA_FLAGS is read then; when imported as a module (e.g. by
+# train_sps.py for make_torch_dqn) nothing is parsed.
+ARGS = parse_args() if __name__ == "__main__" else None
+if ARGS is not None and ARGS.taskset is not None:
     os.sched_setaffinity(0, {int(c) for c in ARGS.taskset.split(",")})
-if ARGS.xla_flags is not None:
+if ARGS is not None and ARGS.xla_flags is not None:
     os.environ["XLA_FLAGS"] = ARGS.xla_flags
 
 import jax  # noqa: E402
@@ -239,7 +246,79 @@ class FastPatchQNetwork(nn.Module):
         return nn.Dense(self.num_actions)(x)
 
 
+_DN = ("NHWC", "HWIO", "NHWC")
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def canonical_conv(x, w, s):
+    """VALID strided NHWC/HWIO ``lax.conv`` whose VJP is written as two more *canonical*
+    (b01f_01io->b01f) convolutions: XLA CPU then runs all three on its fast conv path (YNNPACK)
+    inside ``lax.scan`` too. Autodiff's own weight gradient is a convolution with dim_labels
+    f01b_i01o->01bf, which XLA canonicalises outside a loop but, in a while body, leaves to its slow
+    generic loop emitter (~0.9 s per update)."""
+    return jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=_DN)
+
+
+def _canonical_conv_fwd(x, w, s):
+    return canonical_conv(x, w, s), (x, w)
+
+
+def _canonical_conv_bwd(s, res, g):
+    x, w = res
+    k = w.shape[0]
+    # dW[kh, kw, c, f] = sum_{b,i,j} x[b, s*i + kh, s*j + kw, c] g[b, i, j, f]: a conv of x as
+    # (N=c, H, W, C=b) with g as an (oh, ow, I=b, O=f) kernel dilated by s.
+    dw = jax.lax.conv_general_dilated(x.transpose(3, 1, 2, 0), g.transpose(1, 2, 0, 3), (1, 1), "VALID",
+                                      rhs_dilation=(s, s), dimension_numbers=_DN).transpose(1, 2, 0, 3)
+    # dX: g dilated by s, fully padded, against the flipped kernel with in/out swapped.
+    wt = jnp.flip(w, (0, 1)).transpose(0, 1, 3, 2)
+    dx = jax.lax.conv_general_dilated(g, wt, (1, 1), ((k - 1, k - 1), (k - 1, k - 1)), lhs_dilation=(s, s),
+                                      dimension_numbers=_DN)
+    if dx.shape != x.shape:  # VALID windows that do not reach the end: pad the unseen border with 0
+        dx = jnp.pad(dx, [(0, a - b) for a, b in zip(x.shape, dx.shape)])
+    return dx, dw
+
+
+canonical_conv.defvjp(_canonical_conv_fwd, _canonical_conv_bwd)
+
+
+class CanonicalConv(nn.Module):
+    features: int
+    kernel_size: int
+    stride: int
+
+    @nn.compact
+    def __call__(self, x):
+        k = self.kernel_size
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return canonical_conv(x, kernel, self.stride) + bias
+
+
+class CanonicalConvQNetwork(nn.Module):
+    """The Nature CNN with ``canonical_conv`` (lax.conv + hand-written canonical VJP), NHWC."""
+
+    num_actions: int
+    dueling: bool = False
+
+    @nn.compact
+    def __call__(self, obs):
+        x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
+        x = nn.relu(CanonicalConv(32, 8, 4)(x))
+        x = nn.relu(CanonicalConv(64, 4, 2)(x))
+        x = nn.relu(CanonicalConv(64, 3, 1)(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        if not self.dueling:
+            x = nn.relu(nn.Dense(512)(x))
+            return nn.Dense(self.num_actions)(x)
+        value = nn.Dense(1)(nn.relu(nn.Dense(512)(x)))
+        advantage = nn.Dense(self.num_actions)(nn.relu(nn.Dense(512)(x)))
+        return value + advantage - advantage.mean(axis=-1, keepdims=True)
+
+
 def make_network(name):
+    if name == "cvjp":
+        return CanonicalConvQNetwork(num_actions=NUM_ACTIONS)
     if name == "patch":
         return NatureQNetwork(num_actions=NUM_ACTIONS)
     if name == "linen":
@@ -328,11 +407,53 @@ class JaxVariant:
         return loss
 
 
+def make_torch_dqn(num_actions, channels_last=False, bf16=False):
+    """The same DQN update in PyTorch: ``(online, target, optimizer, update)`` with
+    ``update(obs, next_obs, actions, returns, discounts) -> loss`` (uint8 NCHW obs, int64 actions):
+    Double DQN targets ``returns + discounts * Q_target(s', argmax_a Q_online(s', a))``, Huber loss
+    (delta 1), clip_grad_norm 10, Adam(lr 1e-4, eps 1.5e-4)."""
+    import torch
+    import torch.nn as tnn
+    import torch.nn.functional as F
+
+    def qnet():
+        return tnn.Sequential(
+            tnn.Conv2d(4, 32, 8, 4), tnn.ReLU(), tnn.Conv2d(32, 64, 4, 2), tnn.ReLU(),
+            tnn.Conv2d(64, 64, 3, 1), tnn.ReLU(), tnn.Flatten(), tnn.Linear(3136, 512), tnn.ReLU(),
+            tnn.Linear(512, num_actions))
+
+    online, target = qnet(), qnet()
+    target.load_state_dict(online.state_dict())
+    if channels_last:
+        online, target = online.to(memory_format=torch.channels_last), target.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(online.parameters(), lr=LR, eps=ADAM_EPS)
+
+    def prep(x):
+        x = x.float() / 255.0
+        return x.contiguous(memory_format=torch.channels_last) if channels_last else x
+
+    def update(obs, next_obs, actions, returns, discounts):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            with torch.no_grad():
+                nxt = prep(next_obs)
+                q_next_target = target(nxt).float()
+                best = online(nxt).argmax(dim=1)
+                targets = returns + discounts * q_next_target.gather(1, best[:, None])[:, 0]
+            q = online(prep(obs)).float()
+        q_taken = q.gather(1, actions[:, None])[:, 0]
+        loss = F.huber_loss(q_taken, targets, delta=HUBER)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        tnn.utils.clip_grad_norm_(online.parameters(), MAX_GRAD_NORM)
+        opt.step()
+        return loss.detach()
+
+    return online, target, opt, update
+
+
 class TorchVariant:
     def __init__(self, name, batches_np, threads, compile_timeout):
         import torch
-        import torch.nn as tnn
-        import torch.nn.functional as F
 
         self.name = name
         self.k = 1
@@ -345,43 +466,13 @@ class TorchVariant:
         channels_last = "-cl" in name
         bf16 = "bf16" in name
 
-        def qnet():
-            return tnn.Sequential(
-                tnn.Conv2d(4, 32, 8, 4), tnn.ReLU(), tnn.Conv2d(32, 64, 4, 2), tnn.ReLU(),
-                tnn.Conv2d(64, 64, 3, 1), tnn.ReLU(), tnn.Flatten(), tnn.Linear(3136, 512), tnn.ReLU(),
-                tnn.Linear(512, NUM_ACTIONS))
-
-        online, target = qnet(), qnet()
-        target.load_state_dict(online.state_dict())
-        if channels_last:
-            online, target = online.to(memory_format=torch.channels_last), target.to(memory_format=torch.channels_last)
-        opt = torch.optim.Adam(online.parameters(), lr=LR, eps=ADAM_EPS)
+        online, target, opt, update = make_torch_dqn(NUM_ACTIONS, channels_last=channels_last, bf16=bf16)
         self.batches = []
         for i in range(len(batches_np["obs"])):
             bt = {k: torch.from_numpy(np.ascontiguousarray(v[i])) for k, v in batches_np.items()}
             bt["actions"] = bt["actions"].long()
             self.batches.append(bt)
         self.batch_size = batches_np["obs"].shape[1]
-
-        def prep(x):
-            x = x.float() / 255.0
-            return x.contiguous(memory_format=torch.channels_last) if channels_last else x
-
-        def update(obs, next_obs, actions, returns, discounts):
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                with torch.no_grad():
-                    nxt = prep(next_obs)
-                    q_next_target = target(nxt).float()
-                    best = online(nxt).argmax(dim=1)
-                    targets = returns + discounts * q_next_target.gather(1, best[:, None])[:, 0]
-                q = online(prep(obs)).float()
-            q_taken = q.gather(1, actions[:, None])[:, 0]
-            loss = F.huber_loss(q_taken, targets, delta=HUBER)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            tnn.utils.clip_grad_norm_(online.parameters(), MAX_GRAD_NORM)
-            opt.step()
-            return loss.detach()
 
         self.update = update
         self.compile_s = 0.0
@@ -435,11 +526,26 @@ def time_block(variant, block_s):
     return wall / (calls * variant.k), own / wall, other / wall
 
 
+def check_canonical_conv():
+    """Max relative error of canonical_conv's gradients against autodiff of lax.conv, per layer."""
+    errs = []
+    for shape, k, s, f in [((2, 84, 84, 4), 8, 4, 32), ((2, 20, 20, 32), 4, 2, 64), ((2, 9, 9, 64), 3, 1, 64)]:
+        x = jax.random.normal(jax.random.PRNGKey(1), shape)
+        w = jax.random.normal(jax.random.PRNGKey(2), (k, k, shape[-1], f))
+        ref = lambda x, w: jnp.sum(jnp.sin(jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=_DN)))
+        mine = lambda x, w: jnp.sum(jnp.sin(canonical_conv(x, w, s)))
+        for a, b in zip(jax.grad(mine, (0, 1))(x, w), jax.grad(ref, (0, 1))(x, w)):
+            errs.append(float(jnp.abs(a - b).max() / jnp.abs(b).max()))
+    return max(errs)
+
+
 def run_benchmark(args) -> dict:
     facts = machine_facts()
     print("machine:", json.dumps(facts))
     print(f"batch {args.batch}, scan K {args.scan_k} (linen {args.linen_scan_k}), rounds {args.rounds}, "
           f"~{args.block_s} s per variant per round, torch threads {args.threads}")
+    if any(v.startswith("cvjp:") for v in args.variants):
+        print(f"canonical_conv gradients vs autodiff of lax.conv: max relative error {check_canonical_conv():.1e}")
     rng = np.random.default_rng(0)
     batches_np = make_batches(rng, max(args.scan_k, args.linen_scan_k, 4), args.batch)
     variants, skipped = [], {}
@@ -452,11 +558,11 @@ def run_benchmark(args) -> dict:
                 v = JaxVariant(name, batches_np, k)
         except Exception as e:  # noqa: BLE001 -- report and go on without the variant
             msg = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:200]
-            print(f"  {name:14s} SKIPPED ({msg})")
+            print(f"  {name:16s} SKIPPED ({msg})", flush=True)
             skipped[name] = msg
             continue
         variants.append(v)
-        print(f"  {name:14s} compile {v.compile_s:7.2f} s   first call {v.first_call_s * 1e3:9.1f} ms")
+        print(f"  {name:16s} compile {v.compile_s:7.2f} s   first call {v.first_call_s * 1e3:9.1f} ms", flush=True)
     results = {v.name: [] for v in variants}
     for r in range(args.rounds):
         for v in variants:
@@ -479,13 +585,13 @@ def run_benchmark(args) -> dict:
             row["vs_torch"] = statistics.median(a[0] / b for a, b in zip(results[v.name], ref_times))
         rows[v.name] = row
     print()
-    print(f"{'variant':14s} {'K':>3s} {'compile s':>9s} {'ms/update':>10s} {'best':>8s} {'/torch':>7s} {'cores':>5s} {'other':>5s}")
+    print(f"{'variant':16s} {'K':>3s} {'compile s':>9s} {'ms/update':>10s} {'best':>8s} {'/torch':>7s} {'cores':>5s} {'other':>5s}")
     for name, row in rows.items():
         vs = f"{row['vs_torch']:7.2f}" if "vs_torch" in row else "      -"
-        print(f"{name:14s} {row['k']:3d} {row['compile_s']:9.2f} {row['ms_median']:10.2f} {row['ms_best']:8.2f} {vs} "
+        print(f"{name:16s} {row['k']:3d} {row['compile_s']:9.2f} {row['ms_median']:10.2f} {row['ms_best']:8.2f} {vs} "
               f"{row['own_cores']:5.2f} {row['other_cores']:5.2f}")
     for name, msg in skipped.items():
-        print(f"{name:14s} skipped: {msg}")
+        print(f"{name:16s} skipped: {msg}")
     out = {"facts": facts, "batch": args.batch, "rows": rows, "skipped": skipped}
     if ref:
         out["torch_ref_ms"] = statistics.median(ref_times) * 1e3
@@ -494,17 +600,27 @@ def run_benchmark(args) -> dict:
         print(f"\n(ms/update = median over rounds; /torch = median over rounds of the ratio to the torch reference of the "
               f"same round: the faster of {' and '.join(refs)} (eager f32), median {out['torch_ref_ms']:.2f} ms; "
               f"cores = CPU time of this process / wall; other = CPU use of the rest of the machine)")
+        for name in ("cvjp:scan", "torch-compile", "torch-1t-compile"):
+            if name in rows:
+                print(f"{name} / torch reference: {rows[name]['vs_torch']:.2f}")
+        comp = [n for n in ("torch-compile", "torch-1t-compile") if n in results]
+        if comp:
+            best = [min(results[n][r][0] for n in comp) for r in range(args.rounds)]
+            out["ratio_vs_compile"] = statistics.median(a[0] / b for a, b in zip(results["patch:scan"], best))
+            print(f"ratio jax/torch.compile (patch:scan over the faster compiled torch): {out['ratio_vs_compile']:.2f}")
         print(f"ratio jax/torch: {out['ratio']:.2f}")
     return out
 
 
 def run_sweep(args) -> dict:
-    print(f"XLA flag / batch sweep: each child runs patch:scan and torch side by side "
+    print(f"XLA flag / batch sweep: each child runs patch:scan, cvjp:scan and torch (torch-1t) side by side "
           f"({args.rounds} rounds x {args.block_s} s); 'jax/torch' is normalised by the child's own torch time.")
-    base = [sys.executable, os.path.abspath(__file__), "--variants", "patch:scan", "torch", "torch-1t",
+    base = [sys.executable, os.path.abspath(__file__), "--variants", "patch:scan", "cvjp:scan", "torch", "torch-1t",
             "--rounds", str(args.rounds), "--block-s", str(args.block_s), "--scan-k", str(args.scan_k)]
     rows = []
     for label, flags, extra in SWEEP:
+        if args.sweep_only and not any(w in label for w in args.sweep_only):
+            continue
         path = f"/tmp/update_step_sweep_{os.getpid()}.json"
         cmd = base + [f"--xla-flags={flags}", "--json", path] + extra
         if "--threads" not in extra:
@@ -526,19 +642,26 @@ def run_sweep(args) -> dict:
             rows.append({"label": label, "flags": flags, "error": str(res.get("skipped"))})
             continue
         b = res["batch"]
+        cr = res["rows"].get("cvjp:scan", {})
         row = {"label": label, "flags": flags, "batch": b, "jax_ms": jr["ms_median"], "torch_ms": res["torch_ref_ms"],
-               "ratio": jr["vs_torch"], "compile_s": jr["compile_s"], "other": jr["other_cores"]}
+               "ratio": jr["vs_torch"], "compile_s": jr["compile_s"], "other": jr["other_cores"],
+               "cvjp_ms": cr.get("ms_median", float("nan")), "cvjp_ratio": cr.get("vs_torch", float("nan"))}
         rows.append(row)
-        print(f"  {label:36s} batch {b:3d}  jax {row['jax_ms']:7.1f} ms  torch {row['torch_ms']:7.1f} ms  "
-              f"jax/torch {row['ratio']:5.2f}  compile {row['compile_s']:5.1f} s  other {row['other']:.2f}  ({wall:.0f} s)", flush=True)
+        print(f"  {label:36s} batch {b:3d}  patch {row['jax_ms']:7.1f} ms ({row['ratio']:5.2f})  cvjp {row['cvjp_ms']:7.1f} ms "
+              f"({row['cvjp_ratio']:5.2f})  torch {row['torch_ms']:7.1f} ms  compile {row['compile_s']:5.1f} s  "
+              f"other {row['other']:.2f}  ({wall:.0f} s)", flush=True)
     print()
-    print(f"{'setting':36s} {'batch':>5s} {'jax ms':>8s} {'torch ms':>8s} {'jax/torch':>9s} {'us/sample jax':>13s} {'compile s':>9s}")
+    print(f"{'setting':36s} {'batch':>5s} {'patch ms':>8s} {'/torch':>6s} {'cvjp ms':>8s} {'/torch':>6s} {'torch ms':>8s} "
+          f"{'patch us/sample':>15s} {'compile s':>9s} {'other':>5s}")
     for row in rows:
         if "error" in row:
             print(f"{row['label']:36s} failed: {row['error']}")
             continue
-        print(f"{row['label']:36s} {row['batch']:5d} {row['jax_ms']:8.1f} {row['torch_ms']:8.1f} {row['ratio']:9.2f} "
-              f"{row['jax_ms'] * 1e3 / row['batch']:13.0f} {row['compile_s']:9.1f}")
+        print(f"{row['label']:36s} {row['batch']:5d} {row['jax_ms']:8.1f} {row['ratio']:6.2f} {row['cvjp_ms']:8.1f} "
+              f"{row['cvjp_ratio']:6.2f} {row['torch_ms']:8.1f} {row['jax_ms'] * 1e3 / row['batch']:15.0f} "
+              f"{row['compile_s']:9.1f} {row['other']:5.2f}")
+    print("(ms = per update, median over rounds; /torch = median per-round ratio to the child's own torch reference; "
+          "other = CPU use of the rest of the machine, cores)")
     return {"sweep": rows}
 
 
