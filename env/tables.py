@@ -48,9 +48,8 @@ POT_PATH = DATA_DIR / "pot_thresholds.npy"
 GLYPH_PATH = DATA_DIR / "glyphs_5x3.npy"
 PALETTE_PATH = DATA_DIR / "ntsc_palette.npy"
 
-PADDLE_MIN, PADDLE_MAX = 27450, 790196
-PADDLE_START = (PADDLE_MIN + PADDLE_MAX) // 2  # 408823
-PADDLE_DELTA = 23000
+from jaxpong.state import PADDLE_DEFAULT as PADDLE_START  # noqa: E402  (408823)
+from jaxpong.state import PADDLE_DELTA, PADDLE_MAX, PADDLE_MIN  # noqa: E402
 POT_FRAMES = 17  # frames 0..16: enough to reach any R from PADDLE_START; frame 16 is a player frame
 BACKGROUND = 34  # palette index of the background
 ENEMY_SCORE = 13  # RAM index

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxpong import env as raw
 from jaxpong import render
 from jaxpong.state import EnvParams, EnvState
+from jaxpong.tree import select_tree  # noqa: F401  (re-exported for wrappers)
 
 
 class Environment:
@@ -103,12 +104,3 @@ class RawPong(Environment):
 
     def game_state(self, state) -> EnvState:
         return state
-
-
-def select_tree(pred, on_true, on_false):
-    """Element-wise ``where`` over two pytrees of the same structure (``pred`` broadcasts)."""
-    return jax.tree_util.tree_map(
-        lambda a, b: jnp.where(jnp.reshape(pred, pred.shape + (1,) * (a.ndim - pred.ndim)), a, b),
-        on_true,
-        on_false,
-    )

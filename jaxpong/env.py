@@ -25,6 +25,7 @@ from jaxpong import game
 from jaxpong import render as _render
 from jaxpong.game import ACTION_NAMES, NUM_ACTIONS
 from jaxpong.state import EnvParams, EnvState, initial_state
+from jaxpong.tree import select_tree
 
 __all__ = [
     "ACTION_NAMES",
@@ -84,7 +85,8 @@ def render_grayscale(state: EnvState):
     return _render.render_grayscale(state)
 
 
-def _truncated(state: EnvState, params: EnvParams):
+def is_truncated(state: EnvState, params: EnvParams):
+    """ALE's truncation: the episode's frame count reached the cap (0 = no cap)."""
     cap = jnp.asarray(params.max_num_frames_per_episode)
     return (cap > 0) & (state.episode_frame >= cap)
 
@@ -98,22 +100,18 @@ def reset_pure(params: EnvParams):
 _reset = jax.jit(reset_pure)
 
 
-def _select(pred, on_true, on_false):
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
-
-
 def step_state(state: EnvState, action, params: EnvParams):
     """One frame without drawing: ``(state, reward, terminated, truncated, info)``.
 
     For wrappers that observe only some frames (frameskip): the picture is a pure function of the
     state, so ``render(state)`` afterwards gives the same frame ``step`` would have returned.
     """
-    ended = state.game_over | _truncated(state, params)
+    ended = state.game_over | is_truncated(state, params)
     advanced, events = game.step_frame(state, action)
-    new_state = _select(ended, state, advanced)
+    new_state = select_tree(ended, state, advanced)
     reward = jnp.where(ended, 0, events["reward"]).astype(jnp.float32)
     terminated = new_state.game_over
-    truncated = _truncated(new_state, params)
+    truncated = is_truncated(new_state, params)
     info = {
         "score_player": new_state.score_player,
         "score_enemy": new_state.score_enemy,

@@ -138,14 +138,9 @@ class AtariEnv(Environment):
         (game, last, reward, agg), _ = jax.lax.scan(frame, init, sticky)
         new_state = AtariState(game=game, last_action=last)
         terminated = game.game_over
-        truncated = _truncated(game, game_params)
+        truncated = raw.is_truncated(game, game_params)
         info = game_info(game) | agg | {"sticky": sticky, "raw_reward": reward}
         return new_state, reward, terminated, truncated, info
-
-
-def _truncated(game: EnvState, params: EnvParams):
-    cap = jnp.asarray(params.max_num_frames_per_episode)
-    return (cap > 0) & (game.episode_frame >= cap)
 
 
 def game_info(game: EnvState) -> dict:
