@@ -118,9 +118,7 @@ def play_ale(config, network, params, episodes: int, seed: int, epsilon: float =
     import jax
     import jax.numpy as jnp
 
-    import jaxpong
-
-    env, _ = jaxpong.make(config.env, max_num_frames_per_episode=config.max_num_frames_per_episode)
+    env, _ = config.make_env()
     game = AlePongDQN(pipeline_settings(env), repeat_action_probability)
     act = jax.jit(lambda obs: jnp.argmax(network.apply(params, obs[None])[0]))
     rng = np.random.default_rng(seed)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxpong.core import Environment, select_tree
+from jaxpong.sharding import Shards
 
 
 @struct.dataclass
@@ -28,11 +29,15 @@ class VectorEnv:
     """``num_envs`` copies of ``env``: ``reset(key, params) -> (obs[N], state)``,
     ``step(key, state, actions[N], params) -> (obs[N], state, reward[N], terminated[N], truncated[N], info)``."""
 
-    def __init__(self, env: Environment, num_envs: int):
+    def __init__(self, env: Environment, num_envs: int, shards: Shards = Shards()):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"invalid num_envs {num_envs!r}: must be an integer >= 1")
         self.env = env
         self.num_envs = num_envs
+        # Under shard_map each device holds local_envs of the num_envs; keys are drawn for all
+        # num_envs and sliced, so env i sees the same randomness however many devices there are.
+        self.shards = shards
+        self.local_envs = shards.local(num_envs)
         self.num_actions = env.num_actions
         self.observation_shape = env.observation_shape
         self.single_observation_shape = env.observation_shape
@@ -57,17 +62,17 @@ class VectorEnv:
         return cache[name]
 
     def _reset_all(self, key, params):
-        keys = jax.random.split(key, self.num_envs)
+        keys = self.shards.take(jax.random.split(key, self.num_envs))
         return jax.vmap(self.env.initial, in_axes=(0, None))(keys, params)
 
     def initial(self, key, params):
         obs, env_state = self._reset_all(key, params)
-        zeros = jnp.zeros(self.num_envs, jnp.float32)
-        return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.num_envs, jnp.int32))
+        zeros = jnp.zeros(self.local_envs, jnp.float32)
+        return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.local_envs, jnp.int32))
 
     def transition(self, key, state: VectorState, actions, params):
         key_step, key_reset = jax.random.split(key)
-        keys = jax.random.split(key_step, self.num_envs)
+        keys = self.shards.take(jax.random.split(key_step, self.num_envs))
         obs, env_state, reward, terminated, truncated, info = jax.vmap(
             self.env.transition, in_axes=(0, 0, 0, None)
         )(keys, state.env_state, actions, params)

@@ -150,12 +150,23 @@ def test_patch_conv_equals_flax_conv(features, k, s, shape):
     np.testing.assert_allclose(np.asarray(conv.apply(params, x)), np.asarray(reference), atol=2e-5)
 
 
+def test_shaping_weights_reach_the_env():
+    from train.config import Config
+
+    env, _ = Config(reward_point=1.0, reward_concede=-2.0, reward_aligned=0.0, reward_hit=4.0).make_env()
+    shaping = env
+    while not hasattr(shaping, "weights"):
+        shaping = shaping.env
+    assert shaping.weights == {"point": 1.0, "concede": -2.0, "aligned": 0.0, "hit": 4.0}
+
+
 # --- whole runs ------------------------------------------------------------------------------------
 
 TINY = [
     "--num-envs", "2", "--chunk-steps", "64", "--buffer-size", "2000", "--learning-starts", "128",
     "--probe-states", "4", "--gif-frames", "120", "--checkpoint-every", "128",
     "--max-num-frames-per-episode", "500", "--target-update-every", "20", "--seed", "3",
+    "--eval-every", "256", "--eval-episodes", "2",
 ]  # fmt: skip
 
 
@@ -203,6 +214,17 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
     assert list(episodes) == list(range(len(rows))) and q.shape[1:] == (4, 3)
     for name in ("latest.npz", "params.npz", "best.npz"):
         assert (out / "checkpoints" / name).stat().st_size > 0
+    evals = _csv(out / "eval.csv")
+    assert [int(r["agent_steps"]) for r in evals] == [256, 512, 768]
+    minutes = [float(r["minutes"]) for r in evals]
+    assert minutes == sorted(minutes) and minutes[0] > 0
+    for r in evals:  # 500-frame games: both end by truncation, with a few points at most
+        assert int(r["episodes"]) == 2
+        assert -21 <= float(r["min_score"]) <= float(r["mean_score"]) <= float(r["max_score"]) <= 21
+    from train import checkpoint
+
+    best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
+    assert best["eval_mean_score"] == max(float(r["mean_score"]) for r in evals)
     for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "greedy_play.gif"):
         assert (out / "plots" / name).stat().st_size > 1000
     assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
@@ -221,6 +243,14 @@ def test_resume_equals_an_uninterrupted_run(full_run, tmp_path):
     _train(*TINY, "--total-steps", "384", "--out", str(part), "--gif-frames", "0")
     _train("--resume", str(part), "--total-steps", "768")
     assert (part / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
+
+    def scores(path):  # every column but the wall clock
+        return [{k: v for k, v in r.items() if k != "minutes"} for r in _csv(path / "eval.csv")]
+
+    # Evaluations every 256 steps and at the end of each leg: the first leg's end adds one at 384.
+    resumed = scores(part)
+    assert [int(r["agent_steps"]) for r in resumed] == [256, 384, 512, 768]
+    assert [r for r in resumed if r["agent_steps"] != "384"] == scores(out)
     from train.metrics import load_q_snapshots
 
     np.testing.assert_array_equal(load_q_snapshots(part / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])

@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxpong.sharding import Shards
+
 
 @struct.dataclass
 class ReplayBuffer:
@@ -90,16 +92,31 @@ def stack_at(buffer: ReplayBuffer, t, env):
     return buffer.frames[idx, env]
 
 
-def sample(buffer: ReplayBuffer, key, batch_size: int, n_step: int, gamma: float):
+def sample(buffer: ReplayBuffer, key, batch_size: int, n_step: int, gamma: float, shards: Shards = Shards()):
     """A uniform batch of n-step transitions over valid steps and envs.
 
     Returns ``obs``, ``actions``, ``returns`` (discounted n-step reward, cut at the episode's end),
     ``discounts`` (gamma**n, or 0 if the episode ended within the n steps) and ``next_obs``.
+
+    Sharded (under ``shard_map``, each device holding the buffer of its own envs), the whole batch
+    is drawn over all envs as on one device and each device returns its share: the samples of its
+    envs, zeros elsewhere. Their sum across devices is the batch; the caller does that sum, in the
+    one all-reduce of its step.
     """
+    local = buffer.num_envs
     key_t, key_e = jax.random.split(key)
     low, high = valid_range(buffer, n_step)
     t = jax.random.randint(key_t, (batch_size,), low, high + 1)
-    env = jax.random.randint(key_e, (batch_size,), 0, buffer.num_envs)
+    env = jax.random.randint(key_e, (batch_size,), 0, local * shards.count) - shards.index() * local
+    if shards.count == 1:
+        return _gather(buffer, t, env, n_step, gamma)
+    mine = (env >= 0) & (env < local)
+    batch = _gather(buffer, t, jnp.clip(env, 0, local - 1), n_step, gamma)
+    return jax.tree_util.tree_map(lambda x: jnp.where(mine.reshape((-1,) + (1,) * (x.ndim - 1)), x, 0), batch)
+
+
+def _gather(buffer: ReplayBuffer, t, env, n_step: int, gamma: float):
+    batch_size = t.shape[0]
     steps = t[:, None] + jnp.arange(n_step)[None, :]
     pos = steps % buffer.steps_capacity
     rewards = buffer.rewards[pos, env[:, None]]

@@ -24,6 +24,7 @@ class Config:
     num_envs: int = _f(8, "parallel environments (vmapped)")
     total_steps: int = _f(2_000_000, "agent steps to train for, summed over all envs")
     seed: int = _f(0, "PRNG seed of the whole run")
+    devices: int = _f(0, "devices to split envs, replay and batch across (0 = all; with jax.distributed, all processes' devices)")
     chunk_steps: int = _f(512, "vector-env steps per jitted lax.scan chunk (host is visited between chunks)")
     checkpoint_every: int = _f(100_000, "agent steps between checkpoints")
     # Replay
@@ -39,16 +40,25 @@ class Config:
     n_step: int = _f(3, "n-step returns (1 = plain DQN)")
     double_dqn: bool = _f(True, "Double DQN targets")
     dueling: bool = _f(False, "dueling head")
-    target_update_every: int = _f(2_000, "updates between hard target-network copies")
+    target_update_every: int = _f(1_000, "updates between hard target-network copies")
     huber_delta: float = _f(1.0, "Huber loss threshold")
     reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
+    # Reward shaping (PongDQN-v0's RewardShaping). The paper's aligned bonus is +15 per step; summed
+    # over a ball's approach (~30 steps) it outweighs a point by ~6x, which makes an endless rally
+    # worth more than winning it, so the default keeps the paper's terms at a tenth of its weight.
+    reward_point: float = _f(75.0, "shaped reward per point the agent scores (paper: +75)")
+    reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
+    reward_aligned: float = _f(1.5, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
+    reward_hit: float = _f(30.0, "shaped reward per paddle hit (paper: +30)")
     # Exploration
     epsilon_schedule: str = _f("episode", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
     epsilon_start: float = _f(1.0, "initial epsilon")
     epsilon_min: float = _f(0.01, "final epsilon")
-    epsilon_decay: float = _f(0.95, "per-episode multiplicative decay ('episode' schedule)")
+    epsilon_decay: float = _f(0.98, "per-episode multiplicative decay ('episode' schedule)")
     epsilon_decay_steps: int = _f(250_000, "agent steps of the linear decay ('linear' schedule)")
     # Records
+    eval_every: int = _f(100_000, "agent steps between greedy evaluations (eval.csv); 0 = none")
+    eval_episodes: int = _f(10, "greedy episodes per evaluation, played in parallel on jaxpong")
     probe_states: int = _f(64, "fixed probe observations whose Q-values are saved for every episode")
     gif_frames: int = _f(4_000, "emulator frames at most in the greedy-play GIF at the end (0 = no GIF)")
 
@@ -57,10 +67,10 @@ class Config:
             raise ValueError(f"invalid --{name.replace('_', '-')} {getattr(self, name)!r}: {why}")
 
         for name in ("num_envs", "total_steps", "chunk_steps", "buffer_size", "batch_size", "train_every",
-                     "n_step", "target_update_every", "probe_states", "checkpoint_every"):
+                     "n_step", "target_update_every", "probe_states", "checkpoint_every", "eval_episodes"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
-        for name in ("learning_starts", "epsilon_decay_steps", "gif_frames", "max_num_frames_per_episode"):
+        for name in ("learning_starts", "epsilon_decay_steps", "gif_frames", "max_num_frames_per_episode", "eval_every"):
             if getattr(self, name) < 0:
                 bad(name, "must be >= 0")
         if not 0 < self.gamma <= 1:
@@ -72,6 +82,12 @@ class Config:
             bad("learning_rate", "must be > 0")
         if self.epsilon_schedule not in ("episode", "linear"):
             bad("epsilon_schedule", "must be 'episode' or 'linear'")
+        if self.devices < 0:
+            bad("devices", "must be >= 0 (0 = all devices)")
+        if self.devices > 1:
+            for name in ("num_envs", "batch_size"):
+                if getattr(self, name) % self.devices:
+                    bad(name, f"must split evenly across --devices {self.devices}")
         if self.buffer_size // self.num_envs < self.n_step + 8:
             bad("buffer_size", f"must hold at least {self.n_step + 8} steps per env ({self.num_envs} envs)")
         from jaxpong.registry import REGISTRY
@@ -79,6 +95,16 @@ class Config:
         if self.env not in REGISTRY:
             bad("env", f"unknown env id; registered ids are {', '.join(REGISTRY)}")
         return self
+
+    def make_env(self):
+        """``jaxpong.make`` of this run's env, truncation and shaping weights: ``(env, params)``."""
+        import jaxpong
+
+        kwargs = {"max_num_frames_per_episode": self.max_num_frames_per_episode}
+        if self.env == "PongDQN-v0":
+            kwargs |= {"point_reward": self.reward_point, "concede_reward": self.reward_concede,
+                       "aligned_reward": self.reward_aligned, "hit_reward": self.reward_hit}
+        return jaxpong.make(self.env, **kwargs)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2)

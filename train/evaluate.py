@@ -30,7 +30,7 @@ def parse_args(argv=None):
     p.add_argument("--epsilon", type=float, default=0.0, help="exploration during evaluation (default 0: greedy)")
     p.add_argument("--repeat-action-probability", type=float, default=0.0, help="ALE sticky actions (--backend ale)")
     p.add_argument("--checkpoint", choices=("params", "best"), default="params",
-                   help="which parameters of a run directory: the last ('params') or the best 10-episode mean")
+                   help="which parameters of a run directory: the last ('params') or the best greedy evaluation during training ('best')")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
@@ -67,10 +67,9 @@ def load_agent(target: Path, which: str = "params"):
 
     ckpt, config_path = _locate(Path(target), which)
     config = Config.from_dict(json.loads(config_path.read_text()))
-    import jaxpong
     from train.network import NatureQNetwork
 
-    env, env_params = jaxpong.make(config.env, max_num_frames_per_episode=config.max_num_frames_per_episode)
+    env, env_params = config.make_env()
     network = NatureQNetwork(num_actions=env.num_actions, dueling=config.dueling)
     template = {"params": jax.eval_shape(network.init, jax.random.PRNGKey(0), np.zeros((1,) + env.observation_shape, np.uint8))}
     tree, _ = checkpoint.load(ckpt, template)

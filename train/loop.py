@@ -7,6 +7,13 @@ steps once ``learning_starts`` transitions are in, and hard target copies. Nothi
 through Python: the host sees only a chunk's per-step outputs (which envs finished an episode,
 that episode's statistics, and the probe Q-values at that moment), from which it writes metrics.
 ``train(rng)`` runs all chunks in a single jitted call, PureJaxRL style, for those who want it.
+
+Data parallel: the step runs under ``shard_map`` over a 1-D mesh of ``config.devices`` devices
+(axis ``"data"``; one device is the same code on a mesh of one). Envs, the replay buffer and the
+per-env statistics are split by env across devices; parameters, optimizer state, epsilon, RNG and
+counters are replicated. Random numbers are drawn for the whole batch and sliced (``Shards``), each
+update's batch is drawn over all envs, and gradients are averaged across devices, so D devices
+compute what one device computes with the same global env count and batch.
 """
 
 from __future__ import annotations
@@ -18,8 +25,10 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 
-import jaxpong
+from jaxpong.sharding import Shards
 from jaxpong.vector import VectorEnv
 from train import buffer as replay
 from train.config import Config
@@ -70,6 +79,8 @@ class Trainer:
     init: object  # rng -> TrainState
     run_chunk: object  # TrainState -> (TrainState, outputs)
     greedy_action: object  # (params, obs) -> actions
+    mesh: object  # jax.sharding.Mesh over the run's devices, axis "data"
+    state_specs: object  # TrainState of PartitionSpecs (a prefix of the state's tree)
 
     @property
     def agent_steps_per_chunk(self) -> int:
@@ -77,6 +88,12 @@ class Trainer:
 
     def num_chunks(self) -> int:
         return math.ceil(self.config.total_steps / self.agent_steps_per_chunk)
+
+    def state_shardings(self, state):
+        """``NamedSharding`` of every leaf of ``state`` (e.g. a checkpoint being put back on devices)."""
+        return jax.tree_util.tree_map(
+            lambda spec, sub: jax.tree_util.tree_map(lambda _: NamedSharding(self.mesh, spec), sub),
+            self.state_specs, state, is_leaf=lambda x: isinstance(x, P))
 
     def train(self, rng):
         """Every chunk in one call: ``(final_state, stacked outputs)``."""
@@ -89,15 +106,22 @@ class Trainer:
 
 def make_train(config: Config) -> Trainer:
     config.validate()
-    env, env_params = jaxpong.make(config.env, max_num_frames_per_episode=config.max_num_frames_per_episode)
+    env, env_params = config.make_env()
     if len(env.observation_shape) != 3:
         raise ValueError(f"--env {config.env} gives observations of shape {env.observation_shape}; "
                          f"the Nature CNN needs a frame stack (stack, height, width) such as PongDQN-v0")
     n, a = config.num_envs, env.num_actions
-    venv = VectorEnv(env, n)
+    mesh = make_mesh(config.devices)
+    for name in ("num_envs", "batch_size"):
+        if getattr(config, name) % mesh.size:
+            raise ValueError(f"invalid --{name.replace('_', '-')} {getattr(config, name)}: must split evenly "
+                             f"across the run's {mesh.size} devices (see --devices)")
+    shards = Shards("data", mesh.size) if mesh.size > 1 else Shards()
+    venv = VectorEnv(env, n, shards)
+    local_n = venv.local_envs
     network = NatureQNetwork(num_actions=a, dueling=config.dueling)
     optimizer = make_optimizer(config.learning_rate, config.adam_eps, config.max_grad_norm)
-    update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta)
+    update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta, shards)
     frame_shape = env.observation_shape[1:]
 
     def collect_probe(key):
@@ -124,9 +148,9 @@ def make_train(config: Config) -> Trainer:
             opt_state=optimizer.init(params),
             env_state=env_state,
             obs=obs,
-            first=jnp.ones(n, bool),
-            buffer=replay.init(config.buffer_size, n, frame_shape),
-            acc=_zero_acc(n),
+            first=jnp.ones(local_n, bool),
+            buffer=replay.init((config.buffer_size // n) * local_n, local_n, frame_shape),
+            acc=_zero_acc(local_n),
             probe_obs=collect_probe(k_probe),
             epsilon=jnp.float32(config.epsilon_start),
             rng=rng,
@@ -137,12 +161,19 @@ def make_train(config: Config) -> Trainer:
 
     def epsilon_after(state: TrainState, finished):
         if config.epsilon_schedule == "episode":
-            decayed = state.epsilon * config.epsilon_decay ** finished.astype(jnp.float32)
+            decayed = state.epsilon * config.epsilon_decay ** finished.astype(jnp.float32)  # all devices' episodes
             return jnp.maximum(decayed, config.epsilon_min)
         frac = jnp.minimum((state.vector_steps + 1) * n / max(config.epsilon_decay_steps, 1), 1.0)
         return jnp.float32(config.epsilon_start + frac * (config.epsilon_min - config.epsilon_start))
 
-    def maybe_update(state: TrainState, key):
+    def maybe_update(state: TrainState, key, done):
+        """The step's update, if due, and the number of episodes that ended on all devices.
+
+        A sharded step has exactly two collectives, one after the other: the batch (with the episode
+        count) and the gradients. XLA:CPU runs each device's collectives on a shared thread pool,
+        and two devices waiting at different collectives can hold every thread (a deadlock seen on
+        2 cores), so the step never leaves two collectives free to run at once.
+        """
         ready = (
             (state.vector_steps % config.train_every == 0)
             & (state.vector_steps * n >= config.learning_starts)
@@ -150,7 +181,8 @@ def make_train(config: Config) -> Trainer:
         )
         # Sampled every step (a few gathers) so that the cond below carries only the learner's
         # arrays: a cond over the whole state would copy the replay buffer.
-        batch = replay.sample(state.buffer, key, config.batch_size, config.n_step, config.gamma)
+        batch = replay.sample(state.buffer, key, config.batch_size, config.n_step, config.gamma, shards)
+        batch, finished = shards.combine((batch, done.sum().astype(jnp.int32)))
 
         def do(learner):
             params, target_params, opt_state, updates = learner
@@ -164,19 +196,19 @@ def make_train(config: Config) -> Trainer:
         learner, loss = jax.lax.cond(ready, do, lambda l: (l, jnp.float32(jnp.nan)), learner)
         params, target_params, opt_state, updates = learner
         state = state.replace(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
-        return state, loss, ready
+        return state, loss, ready, finished
 
     def step(state: TrainState, _):
         rng, k_explore, k_random, k_env, k_update = jax.random.split(state.rng, 5)
         q = network.apply(state.params, state.obs)
         q_best = q.max(axis=-1)
-        explore = jax.random.uniform(k_explore, (n,)) < state.epsilon
-        actions = jnp.where(explore, jax.random.randint(k_random, (n,), 0, a), jnp.argmax(q, axis=-1))
+        explore = shards.take(jax.random.uniform(k_explore, (n,))) < state.epsilon
+        actions = jnp.where(explore, shards.take(jax.random.randint(k_random, (n,), 0, a)), jnp.argmax(q, axis=-1))
         obs, env_state, reward, terminated, truncated, info = venv.transition(k_env, state.env_state, actions, env_params)
         done = info["done"]
         buffer = replay.add(state.buffer, state.obs, actions, reward * config.reward_scale, done, state.first)
         state = state.replace(env_state=env_state, obs=obs, first=done, buffer=buffer, rng=rng)
-        state, loss, updated = maybe_update(state, k_update)
+        state, loss, updated, finished = maybe_update(state, k_update, done)
 
         acc = state.acc
         loss_add = jnp.where(updated, loss, 0.0)
@@ -187,10 +219,9 @@ def make_train(config: Config) -> Trainer:
             loss_count=acc.loss_count + updated.astype(jnp.int32),
         )
         length = info["episode"]["length"]
-        finished = done.sum()
         epsilon = epsilon_after(state, finished)
         probe_q = jax.lax.cond(
-            done.any(),
+            finished > 0,
             lambda p: network.apply(p, state.probe_obs),
             lambda p: jnp.zeros((config.probe_states, a), jnp.float32),
             state.params,
@@ -203,11 +234,11 @@ def make_train(config: Config) -> Trainer:
             "mean_q": acc.q_sum / length,
             "max_q": acc.q_max,
             "loss": jnp.where(acc.loss_count > 0, acc.loss_sum / jnp.maximum(acc.loss_count, 1), jnp.nan),
-            "epsilon": jnp.broadcast_to(state.epsilon, (n,)),
+            "epsilon": jnp.broadcast_to(state.epsilon, (local_n,)),
             "probe_q": probe_q,
             "nan_loss": updated & ~jnp.isfinite(loss),
         }
-        fresh = _zero_acc(n)
+        fresh = _zero_acc(local_n)
         acc = jax.tree_util.tree_map(lambda f, x: jnp.where(done, f, x), fresh, acc)
         state = state.replace(
             acc=acc,
@@ -223,13 +254,40 @@ def make_train(config: Config) -> Trainer:
     def greedy_action(params, obs):
         return jnp.argmax(network.apply(params, obs), axis=-1)
 
+    env_axis, steps_env_axis = P("data"), P(None, "data")
+    buffer_specs = replay.ReplayBuffer(frames=steps_env_axis, actions=steps_env_axis, rewards=steps_env_axis,
+                                       dones=steps_env_axis, firsts=steps_env_axis, count=P())
+    state_specs = TrainState(params=P(), target_params=P(), opt_state=P(), env_state=env_axis, obs=env_axis,
+                             first=env_axis, buffer=buffer_specs, acc=env_axis, probe_obs=P(), epsilon=P(), rng=P(),
+                             vector_steps=P(), updates=P(), episodes=P())
+    per_env = {k: steps_env_axis for k in ("done", "total_reward", "score", "length", "mean_q", "max_q", "loss", "epsilon")}
+    out_specs = per_env | {"probe_q": P(), "nan_loss": P()}
+    # check_vma off: replicated values (parameters after the averaged update, epsilon after the
+    # summed episode count) are equal on every device by construction, which the checker cannot see.
+    sharded_init = jax.shard_map(init, mesh=mesh, in_specs=P(), out_specs=state_specs, check_vma=False)
+    sharded_chunk = jax.shard_map(run_chunk, mesh=mesh, in_specs=(state_specs,), out_specs=(state_specs, out_specs),
+                                  check_vma=False)
+
     return Trainer(
         config=config,
         env=env,
         env_params=env_params,
         vector_env=venv,
         network=network,
-        init=jax.jit(init),
-        run_chunk=jax.jit(run_chunk, donate_argnums=0),
+        init=jax.jit(sharded_init),
+        run_chunk=jax.jit(sharded_chunk, donate_argnums=0),
         greedy_action=jax.jit(greedy_action),
+        mesh=mesh,
+        state_specs=state_specs,
     )
+
+
+def make_mesh(devices: int):
+    """A 1-D mesh (axis ``"data"``) of the first ``devices`` devices of the run (0 = all of them;
+    with ``jax.distributed`` that is every process's devices)."""
+    available = jax.devices()
+    count = devices or len(available)
+    if count > len(available):
+        raise ValueError(f"invalid --devices {devices}: only {len(available)} devices are available "
+                         f"({available[0].platform}); use 0 for all")
+    return jax.sharding.Mesh(available[:count], ("data",))

@@ -18,6 +18,11 @@ import numpy as np
 from train.checkpoint import atomic_write
 
 COLUMNS = ("episode", "env_steps", "total_reward", "score", "length", "mean_q", "max_q", "epsilon", "loss")
+INT_COLUMNS = ("episode", "env_steps", "length")
+# eval.csv: one row per greedy evaluation during training; ``minutes`` is the run's wall clock
+# since its first start (compiles included, resumes added up), the x-axis of score-versus-minutes.
+EVAL_COLUMNS = ("agent_steps", "minutes", "episodes", "mean_score", "std_score", "min_score", "max_score")
+EVAL_INT_COLUMNS = ("agent_steps", "episodes")
 
 
 def episodes_from_outputs(outputs: dict, first_episode: int, agent_steps_before: int):
@@ -44,18 +49,20 @@ def _format(value) -> str:
 
 
 class MetricsFile:
-    """``metrics.csv`` held in memory and rewritten atomically on every ``append``."""
+    """A CSV log (``metrics.csv`` by default) held in memory and rewritten atomically on every ``append``."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, columns=COLUMNS, int_columns=INT_COLUMNS, writable: bool = True):
         self.path = Path(path)
+        self.writable = writable  # False: rows are kept in memory only (processes other than the writer)
+        self.columns, self.int_columns = tuple(columns), tuple(int_columns)
         self.rows: list[dict] = []
         if self.path.exists():
             with open(self.path, newline="") as f:
                 reader = csv.DictReader(f)
-                if tuple(reader.fieldnames or ()) != COLUMNS:
-                    raise ValueError(f"{self.path} is not a jaxpong metrics file (columns {reader.fieldnames})")
+                if tuple(reader.fieldnames or ()) != self.columns:
+                    raise ValueError(f"{self.path} is not a jaxpong log with columns {self.columns} (it has {reader.fieldnames})")
                 for r in reader:
-                    self.rows.append({k: (int(r[k]) if k in ("episode", "env_steps", "length") else float(r[k])) for k in COLUMNS})
+                    self.rows.append({k: (int(r[k]) if k in self.int_columns else float(r[k])) for k in self.columns})
 
     def truncate(self, episodes: int) -> None:
         """Keep the first ``episodes`` rows (those before a checkpoint being resumed)."""
@@ -67,11 +74,13 @@ class MetricsFile:
         self._write()
 
     def _write(self) -> None:
+        if not self.writable:
+            return
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(COLUMNS)
+        writer.writerow(self.columns)
         for r in self.rows:
-            writer.writerow([_format(r[k]) for k in COLUMNS])
+            writer.writerow([_format(r[k]) for k in self.columns])
         atomic_write(self.path, lambda f: f.write(buf.getvalue().encode()))
 
 

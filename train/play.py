@@ -10,13 +10,18 @@ from jaxpong import render
 from jaxpong.vector import VectorEnv
 
 
-def play_jaxpong(env, env_params, network, params, episodes: int, seed: int, epsilon: float = 0.0,
-                 max_steps: int = 27_000, chunk: int = 1_000):
-    """Raw scores (agent - opponent) of ``episodes`` games played in parallel, epsilon-greedy."""
+def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, max_steps: int = 27_000,
+                chunk: int = 1_000):
+    """``play(params, seed) -> (scores, finished)``: raw scores (agent - opponent) of ``episodes``
+    games played in parallel, epsilon-greedy, at most ``max_steps`` agent steps each.
+
+    The parameters are an argument of the jitted chunk, so a trainer evaluating every so often
+    compiles it once; the host checks between chunks whether every game has ended.
+    """
     venv = VectorEnv(env, episodes)
 
     @jax.jit
-    def run(carry):
+    def run(params, carry):
         def body(c, _):
             obs, state, key, scores, finished = c
             key, k_eps, k_rand, k_env = jax.random.split(key, 4)
@@ -30,15 +35,26 @@ def play_jaxpong(env, env_params, network, params, episodes: int, seed: int, eps
 
         return jax.lax.scan(body, carry, None, length=chunk)[0]
 
-    key = jax.random.PRNGKey(seed)
-    key, k0 = jax.random.split(key)
-    obs, state = venv.initial(k0, env_params)
-    carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool))
-    for _ in range(0, max_steps, chunk):
-        carry = run(carry)
-        if bool(carry[4].all()):
-            break
-    return np.asarray(carry[3]), np.asarray(carry[4])
+    start = jax.jit(lambda key: venv.initial(key, env_params))
+
+    def play(params, seed: int):
+        key = jax.random.PRNGKey(seed)
+        key, k0 = jax.random.split(key)
+        obs, state = start(k0)
+        carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool))
+        for _ in range(0, max_steps, chunk):
+            carry = run(params, carry)
+            if bool(carry[4].all()):
+                break
+        return np.asarray(carry[3]), np.asarray(carry[4])
+
+    return play
+
+
+def play_jaxpong(env, env_params, network, params, episodes: int, seed: int, epsilon: float = 0.0,
+                 max_steps: int = 27_000, chunk: int = 1_000):
+    """Raw scores (agent - opponent) of ``episodes`` games played in parallel, epsilon-greedy."""
+    return make_player(env, env_params, network, episodes, epsilon, max_steps, chunk)(params, seed)
 
 
 def record_game(env, env_params, network, params, seed: int, max_steps: int):

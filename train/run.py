@@ -23,11 +23,14 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from train import checkpoint, metrics, plots
+from train import checkpoint, distributed, metrics, plots
 from train.checkpoint import CheckpointError, atomic_write
 from train.config import Config, add_arguments, from_args
 
-RESUMABLE_FLAGS = ("total_steps", "gif_frames", "checkpoint_every")  # none of them changes the trajectory
+# None of them changes the trajectory (--devices only the order of floating-point sums): a run can
+# be resumed on another number of devices, as checkpoints hold whole (unsharded) arrays.
+RESUMABLE_FLAGS = ("total_steps", "gif_frames", "checkpoint_every", "devices")
+EVAL_SEED_OFFSET = 10_007  # evaluation games draw their no-op starts from seed + this, apart from training
 
 
 class RunError(Exception):
@@ -40,6 +43,7 @@ def parse_args(argv=None):
     parser.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<timestamp>)")
     parser.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per chunk instead)")
+    distributed.add_arguments(parser)
     return parser.parse_args(argv)
 
 
@@ -64,6 +68,10 @@ class Paths:
         return self.root / "checkpoints"
 
     @property
+    def evals(self):
+        return self.root / "eval.csv"
+
+    @property
     def latest(self):
         return self.checkpoints / "latest.npz"
 
@@ -82,12 +90,15 @@ class Paths:
 
 def _new_run(args) -> tuple[Paths, Config]:
     config = from_args(args)
+    if args.out is None and jax.process_count() > 1:
+        raise RunError("a multi-process run needs --out (a directory every process can reach)")
     root = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise RunError(f"--out {root} already exists and is not empty; pick another directory or --resume it")
     paths = Paths(root)
-    root.mkdir(parents=True, exist_ok=True)
-    atomic_write(paths.config, lambda f: f.write(config.to_json().encode()))
+    if distributed.is_writer():
+        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+            raise RunError(f"--out {root} already exists and is not empty; pick another directory or --resume it")
+        root.mkdir(parents=True, exist_ok=True)
+        atomic_write(paths.config, lambda f: f.write(config.to_json().encode()))
     return paths, config
 
 
@@ -105,14 +116,21 @@ def _resumed_run(args) -> tuple[Paths, Config]:
         raise RunError(f"--resume keeps the run's config; cannot change --{changed[0].replace('_', '-')} "
                        f"(only {', '.join('--' + f.replace('_', '-') for f in RESUMABLE_FLAGS)})")
     config = from_args(args, base=saved)
-    if config != saved:
+    if config != saved and distributed.is_writer():
         atomic_write(paths.config, lambda f: f.write(config.to_json().encode()))
     return paths, config
 
 
 def _save_checkpoint(paths: Paths, state, meta: dict):
-    checkpoint.save(paths.latest, state, meta)
-    checkpoint.save(paths.params, {"params": state.params}, meta)
+    state = distributed.to_host(state)  # every process joins the gather; one writes
+    if distributed.is_writer():
+        checkpoint.save(paths.latest, state, meta)
+        checkpoint.save(paths.params, {"params": state.params}, meta)
+
+
+def _local_copy(replicated):
+    """This process's first-device copy of replicated arrays (parameters), for its own jitted calls."""
+    return jax.tree_util.tree_map(lambda x: x.addressable_data(0), replicated)
 
 
 def _recent(rows, key, n=10):
@@ -133,8 +151,10 @@ def main(argv=None) -> int:
 
 
 def run(args) -> int:
+    distributed.initialize(args)  # before anything touches a JAX backend
     from train.loop import make_train  # imports jax-heavy modules after argument errors are out
 
+    writer = distributed.is_writer()
     paths, config = _resumed_run(args) if args.resume else _new_run(args)
     trainer = make_train(config)
     key = jax.random.PRNGKey(config.seed)
@@ -144,37 +164,55 @@ def run(args) -> int:
             raise RunError(f"--resume {paths.root}: no checkpoint yet ({paths.latest} missing); start the run again")
         template = jax.eval_shape(trainer.init, key)
         state, meta = checkpoint.load(paths.latest, template)
-        state = jax.device_put(state)
-        log = metrics.MetricsFile(paths.metrics)
+        state = distributed.to_devices(state, trainer.state_shardings(template))
+        log = metrics.MetricsFile(paths.metrics, writable=writer)
         log.truncate(meta["episodes"])
-        metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
+        evals = metrics.MetricsFile(paths.evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS, writable=writer)
+        evals.truncate(meta.get("evaluations", 0))
+        if writer:
+            metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
         best_score = meta["best_score"]
+        started -= meta.get("seconds", 0.0)  # minutes in eval.csv count the whole run, across resumes
     else:
         state = trainer.init(key)
-        log = metrics.MetricsFile(paths.metrics)
+        log = metrics.MetricsFile(paths.metrics, writable=writer)
         log.truncate(0)
-        metrics.save_probe_obs(paths.snapshots, state.probe_obs)
+        evals = metrics.MetricsFile(paths.evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS, writable=writer)
+        evals.truncate(0)
+        probe_obs = distributed.to_host(state.probe_obs)
+        if writer:
+            metrics.save_probe_obs(paths.snapshots, probe_obs)
         best_score = -math.inf
-    compile_note = f"initialised in {time.perf_counter() - started:.1f} s"
+    compile_note = f"initialised in {time.perf_counter() - started - (meta.get('seconds', 0.0) if args.resume else 0.0):.1f} s"
+    player = None
+    if config.eval_every:
+        from train.play import make_player
+
+        player = make_player(trainer.env, trainer.env_params, trainer.network, config.eval_episodes)
 
     per_chunk = trainer.agent_steps_per_chunk
-    done_steps = int(state.vector_steps) * config.num_envs
+    done_steps = int(distributed.to_host(state.vector_steps)) * config.num_envs
     episodes = len(log.rows)
     target = trainer.num_chunks() * per_chunk
     last_checkpoint = done_steps
+    last_eval = done_steps - done_steps % config.eval_every if config.eval_every else 0
     bar = None
-    if not args.no_progress:
+    if not args.no_progress and writer:
         from tqdm import tqdm
 
         bar = tqdm(total=target, initial=done_steps, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stderr)
-    print(f"run directory: {paths.root}  ({'resumed at step ' + str(done_steps) if args.resume else 'new run'}; "
-          f"{target:,} agent steps in chunks of {per_chunk:,}; {compile_note})", file=sys.stderr)
+    devices = trainer.mesh.size
+    where = f"{devices} {trainer.mesh.devices.flat[0].platform} device{'s' if devices > 1 else ''}" + (
+        f" in {jax.process_count()} processes" if jax.process_count() > 1 else "")
+    if writer:
+        print(f"run directory: {paths.root}  ({'resumed at step ' + str(done_steps) if args.resume else 'new run'}; "
+              f"{target:,} agent steps in chunks of {per_chunk:,} on {where}; {compile_note})", file=sys.stderr)
 
     first_chunk = True
     while done_steps < target:
         t0 = time.perf_counter()
         state, out = trainer.run_chunk(state)
-        out = jax.device_get(out)
+        out = distributed.to_host(out)
         seconds = time.perf_counter() - t0
         if np.asarray(out["nan_loss"]).any():
             step = done_steps + (int(np.argmax(np.asarray(out["nan_loss"]))) + 1) * config.num_envs
@@ -182,13 +220,14 @@ def run(args) -> int:
             raise RunError(f"the loss became NaN near agent step {step}; stopped; {kept}")
         rows, q = metrics.episodes_from_outputs(out, episodes, done_steps)
         log.append(rows)
-        metrics.save_q_snapshots(paths.snapshots, episodes, q)
+        if writer:
+            metrics.save_q_snapshots(paths.snapshots, episodes, q)
         episodes += len(rows)
         done_steps += per_chunk
         rate = per_chunk / seconds
         postfix = {
             "steps/s": f"{rate:,.0f}" + (" (compiling)" if first_chunk else ""),
-            "eps": f"{float(state.epsilon):.3f}",
+            "eps": f"{float(distributed.to_host(state.epsilon)):.3f}",
             "score10": f"{_recent(log.rows, 'score'):+.1f}",
             "return10": f"{_recent(log.rows, 'total_reward'):+.0f}",
             "episodes": episodes,
@@ -196,31 +235,55 @@ def run(args) -> int:
         if bar is not None:
             bar.set_postfix(postfix, refresh=False)
             bar.update(per_chunk)
-        else:
+        elif writer:
             print(f"step {done_steps:,}/{target:,} " + " ".join(f"{k} {v}" for k, v in postfix.items()), file=sys.stderr)
         first_chunk = False
-        recent = _recent(log.rows, "score")
-        if len(log.rows) and recent > best_score:
-            best_score = recent
-            checkpoint.save(paths.best, {"params": state.params}, {"agent_steps": done_steps, "episodes": episodes, "score10": recent})
+        if player is not None and (done_steps - last_eval >= config.eval_every or done_steps >= target):
+            # Every process plays the same evaluation games on its own copy of the parameters
+            # (no collective, so none waits on another), and only the writer records them.
+            last_eval = done_steps
+            params = _local_copy(state.params)
+            scores, finished = player(params, config.seed + EVAL_SEED_OFFSET)
+            scores = scores[finished]
+            row = {"agent_steps": done_steps, "minutes": (time.perf_counter() - started) / 60, "episodes": int(finished.sum()),
+                   "mean_score": float(scores.mean()) if scores.size else math.nan,
+                   "std_score": float(scores.std()) if scores.size else math.nan,
+                   "min_score": float(scores.min()) if scores.size else math.nan,
+                   "max_score": float(scores.max()) if scores.size else math.nan}
+            evals.append([row])
+            message = (f"eval at step {done_steps:,} ({row['minutes']:.1f} min): greedy mean score "
+                       f"{row['mean_score']:+.2f} ± {row['std_score']:.2f} over {row['episodes']} episodes")
+            if writer:
+                (bar.write if bar is not None else lambda m: print(m, file=sys.stderr))(message)
+            if scores.size and row["mean_score"] > best_score:
+                best_score = row["mean_score"]
+                if writer:
+                    checkpoint.save(paths.best, {"params": params},
+                                    {"agent_steps": done_steps, "episodes": episodes, "eval_mean_score": best_score})
         if done_steps - last_checkpoint >= config.checkpoint_every or done_steps >= target:
-            meta = {"agent_steps": done_steps, "episodes": episodes, "best_score": best_score}
+            meta = {"agent_steps": done_steps, "episodes": episodes, "best_score": best_score,
+                    "evaluations": len(evals.rows), "seconds": time.perf_counter() - started}
             _save_checkpoint(paths, state, meta)
             last_checkpoint = done_steps
     if bar is not None:
         bar.close()
+    if not writer:
+        return 0
 
     figures = plots.draw_figures(log.rows, paths.plots)
-    outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics),
+    outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics)]
+    if evals.rows:
+        outputs.append(("greedy evaluations", paths.evals))
+    outputs += [
                ("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
                ("parameters", paths.params)]
     if paths.best.exists():
-        outputs.append(("best parameters (10-episode mean score)", paths.best))
+        outputs.append(("best parameters (greedy evaluation)", paths.best))
     outputs += [("figure", p) for p in figures]
     if config.gif_frames > 0:
         from train.play import record_game
 
-        frames = record_game(trainer.env, trainer.env_params, trainer.network, state.params, config.seed, max(config.gif_frames // 4, 1))
+        frames = record_game(trainer.env, trainer.env_params, trainer.network, _local_copy(state.params), config.seed, max(config.gif_frames // 4, 1))
         outputs.append(("greedy play GIF", plots.write_gif(frames, paths.plots / "greedy_play.gif")))
     total = time.perf_counter() - started
     print(f"\ndone: {done_steps:,} agent steps, {episodes} episodes in {total / 60:.1f} min; "

@@ -7,6 +7,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from jaxpong.sharding import Shards
+
 
 def make_optimizer(learning_rate: float, adam_eps: float, max_grad_norm: float):
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=adam_eps))
@@ -20,8 +22,13 @@ def td_targets(returns, discounts, q_next_target, q_next_online=None):
     return returns + discounts * jnp.take_along_axis(q_next_target, best[:, None], axis=-1)[:, 0]
 
 
-def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float):
-    """``update(params, target_params, opt_state, batch) -> (params, opt_state, loss, q_taken_mean)``."""
+def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float, shards: Shards = Shards()):
+    """``update(params, target_params, opt_state, batch) -> (params, opt_state, loss, q_taken_mean)``.
+
+    Sharded, every device gets the whole batch, computes the loss on its slice, and the gradients
+    (means over equal slices) are averaged across devices: the gradient of the whole batch's mean
+    loss, so every device applies the same step to its copy of the parameters.
+    """
 
     def loss_fn(params, target_params, batch):
         q_next_target = apply_fn(target_params, batch["next_obs"])
@@ -34,7 +41,9 @@ def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float):
         return loss, q_taken.mean()
 
     def update(params, target_params, opt_state, batch):
+        batch = jax.tree_util.tree_map(shards.take, batch)
         (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, target_params, batch)
+        grads, loss, q_mean = shards.mean((grads, loss, q_mean))
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, q_mean
 

@@ -1,0 +1,160 @@
+"""Data-parallel training: 2 devices compute what 1 device computes, and 2 processes under
+jax.distributed write one consistent run directory.
+
+CPU devices are forced with ``XLA_FLAGS=--xla_force_host_platform_device_count``, which must be
+set before JAX starts, so every run here is a subprocess.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Fully random actions (epsilon 1 throughout): the acting does not depend on the parameters, so
+# both runs see the same transitions, and only the updates' floating-point sums can differ.
+RUN = [
+    "--num-envs", "2", "--batch-size", "32", "--chunk-steps", "64", "--buffer-size", "2000",
+    "--learning-starts", "128", "--probe-states", "4", "--gif-frames", "0", "--checkpoint-every", "256",
+    "--max-num-frames-per-episode", "500", "--target-update-every", "50", "--seed", "5",
+    "--eval-every", "0", "--epsilon-start", "1", "--epsilon-min", "1", "--total-steps", "768",
+]  # fmt: skip
+UPDATES = (768 - 128) // 2  # one update per vector step once learning starts: 320
+
+
+def _env(devices: int):
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["JAX_PLATFORMS"] = "cpu"
+    env["JAX_COMPILATION_CACHE_DIR"] = str(ROOT / ".jax_cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _cmd(*args):
+    return [sys.executable, "-m", "train.run", "--no-progress", *RUN, *args]
+
+
+def _train(devices_visible: int, *args):
+    proc = subprocess.run(_cmd(*args), cwd=ROOT, env=_env(devices_visible), capture_output=True, text=True, timeout=900)
+    if proc.returncode != 0:
+        raise AssertionError(f"train.run failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _rows(run_dir: Path):
+    with open(run_dir / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _assert_same_training(a: Path, b: Path, rtol: float, values: bool = True):
+    """The same transitions exactly; losses within ``rtol``, and (``values``) Q-values and
+    parameters too."""
+    rows_a, rows_b = _rows(a), _rows(b)
+    assert len(rows_a) >= 4 and len(rows_a) == len(rows_b)
+    for ra, rb in zip(rows_a, rows_b):
+        for k in ("episode", "env_steps", "total_reward", "score", "length", "epsilon"):
+            assert ra[k] == rb[k], (k, ra, rb)
+        for k in ("loss", "mean_q", "max_q") if values else ("loss",):
+            np.testing.assert_allclose(float(ra[k]), float(rb[k]), rtol=rtol, atol=rtol * 0.1, err_msg=str((k, ra, rb)))
+    from train import checkpoint
+    from train.metrics import load_q_snapshots
+
+    if values:
+        np.testing.assert_allclose(load_q_snapshots(a / "q_snapshots")[1].astype(np.float32),
+                                   load_q_snapshots(b / "q_snapshots")[1].astype(np.float32), rtol=rtol, atol=1e-3)
+    meta_a = checkpoint.load_meta(a / "checkpoints" / "latest.npz")
+    meta_b = checkpoint.load_meta(b / "checkpoints" / "latest.npz")
+    assert meta_a["agent_steps"] == meta_b["agent_steps"] == 768 and meta_a["episodes"] == meta_b["episodes"]
+    with np.load(a / "checkpoints" / "latest.npz") as za, np.load(b / "checkpoints" / "latest.npz") as zb:
+        assert sorted(za.files) == sorted(zb.files)
+        updates = [k for k in za.files if k.endswith(".updates")]
+        assert int(za[updates[0]]) == int(zb[updates[0]]) == UPDATES
+        for k in za.files:
+            if "buffer" in k or "env_state" in k or k.endswith(("obs", ".first", ".rng")):
+                np.testing.assert_array_equal(za[k], zb[k], err_msg=k)  # env and replay: identical
+            elif values and za[k].dtype.kind == "f" and "params" in k:
+                scale = float(np.abs(za[k]).max()) or 1.0
+                assert float(np.abs(za[k] - zb[k]).max()) <= rtol * scale, k
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dist")
+    one = _train(2, "--devices", "1", "--out", str(root / "one"))
+    two = _train(2, "--devices", "2", "--out", str(root / "two"))
+    return root, one, two
+
+
+def test_two_devices_compute_what_one_device_computes(runs):
+    root, one, two = runs
+    assert "on 1 cpu device;" in one.stderr and "on 2 cpu devices;" in two.stderr
+    assert json.loads((root / "two" / "config.json").read_text())["devices"] == 2
+    # Whole runs drift apart: the first Adam steps magnify rounding differences (the next test
+    # measures it chunk by chunk), and over 320 updates the probe Q-values differ by up to ~15%
+    # (0.008 on values of 0.05). The transitions stay identical and the losses within 5%.
+    _assert_same_training(root / "one", root / "two", rtol=0.05, values=False)
+
+
+def test_each_chunk_on_two_devices_computes_what_one_device_computes():
+    """From the same states along a 1-device run: a chunk of 64 updates on 2 devices."""
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "two_device_chunks.py"), "7"], cwd=ROOT, env=_env(2),
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert [r["updates"] for r in report] == [0, 64, 128, 192, 256, 320, 384]
+    for r in report:
+        assert r["same_episodes"] and r["score_equal"], r
+        assert r["loss_rel"] < 1e-5, r
+        assert r["param_diff"] < 1e-4, r  # under one Adam step (lr 1e-4) on any parameter
+        assert r["probe_q_diff"] < 1e-4, r
+    assert max(r["param_diff"] for r in report[2:]) < 1e-6  # once learning is under way: rounding only
+
+
+def test_a_two_device_checkpoint_resumes_on_one_device(runs, tmp_path):
+    root, _, _ = runs
+    part = tmp_path / "part"
+    _train(2, "--devices", "2", "--out", str(part), "--total-steps", "384")
+    proc = subprocess.run([sys.executable, "-m", "train.run", "--no-progress", "--resume", str(part)],
+                          cwd=ROOT, env=_env(1), capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 2 and "--devices 2" in proc.stderr and "Traceback" not in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "train.run", "--no-progress", "--resume", str(part),
+                           "--total-steps", "768", "--devices", "1"],
+                          cwd=ROOT, env=_env(1), capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    assert "resumed at step 384" in proc.stderr and "on 1 cpu device;" in proc.stderr
+    _assert_same_training(root / "one", part, rtol=0.05, values=False)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_write_one_consistent_run_directory(runs, tmp_path):
+    root, _, _ = runs
+    out = tmp_path / "multi"
+    address = f"127.0.0.1:{_free_port()}"
+    procs = [subprocess.Popen(_cmd("--out", str(out), "--coordinator-address", address, "--num-processes", "2",
+                                   "--process-id", str(i)),
+                              cwd=ROOT, env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    results = [p.communicate(timeout=900) for p in procs]
+    for p, (stdout, stderr) in zip(procs, results):
+        assert p.returncode == 0, f"process failed ({p.returncode}):\n{stdout}\n{stderr}"
+    assert "on 2 cpu devices in 2 processes" in results[0][1]
+    assert "outputs:" in results[0][0] and "outputs:" not in results[1][0]  # one writer
+    assert not list(out.rglob(".*.tmp-*"))
+    # The same SPMD program as one process with two devices: the same run directory's contents.
+    _assert_same_training(root / "two", out, rtol=1e-5)
