@@ -225,7 +225,7 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
 
     best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
     assert best["eval_mean_score"] == max(float(r["mean_score"]) for r in evals)
-    for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "greedy_play.gif"):
+    for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "eval_score.png", "greedy_play.gif"):
         assert (out / "plots" / name).stat().st_size > 1000
     assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
 

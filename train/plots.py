@@ -2,7 +2,9 @@
 
 Figures: ``mean_q.png`` (mean over each episode of max_a Q), ``delta_mean_q.png`` (its change
 between consecutive episodes), ``max_q.png`` (episode max of max_a Q) and ``rewards.png`` (shaped
-return and raw game score per episode), each with a moving average over 10 episodes.
+return and raw game score per episode), each with a moving average over 10 episodes; and, from
+``eval.csv``, ``eval_score.png``: the greedy evaluations' mean score (min..max band) against agent
+steps and against wall-clock minutes, with the +18 line.
 """
 
 from __future__ import annotations
@@ -67,6 +69,32 @@ def draw_figures(rows: list[dict], directory: Path) -> list[Path]:
     fig.savefig(paths[3])
     plt.close(fig)
     return paths
+
+
+def draw_eval(rows: list[dict], directory: Path) -> Path | None:
+    """``eval_score.png`` from ``eval.csv`` rows; None when there are none."""
+    if not rows:
+        return None
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    col = {k: np.array([r[k] for r in rows], dtype=float) for k in ("agent_steps", "minutes", "mean_score", "min_score", "max_score")}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110, sharey=True)
+    for ax, (key, label) in zip(axes, (("agent_steps", "agent steps (millions)"), ("minutes", "wall-clock minutes (compiles included)"))):
+        x = col[key] / (1e6 if key == "agent_steps" else 1.0)
+        ax.fill_between(x, col["min_score"], col["max_score"], color="tab:orange", alpha=0.2, label="min..max")
+        ax.plot(x, col["mean_score"], "o-", color="tab:orange", linewidth=2, label=f"mean of {int(rows[0]['episodes'])} greedy games")
+        ax.axhline(18, color="grey", linestyle="--", linewidth=1, label="+18")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("raw game score (agent - opponent)")
+    axes[0].set_ylim(-22, 22)
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle("Greedy evaluation during training (jaxpong)")
+    fig.tight_layout()
+    path = directory / "eval_score.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def write_gif(frames: np.ndarray, path: Path, fps: int = 15) -> Path:

@@ -271,6 +271,8 @@ def run(args) -> int:
         return 0
 
     figures = plots.draw_figures(log.rows, paths.plots)
+    if evals.rows:
+        figures.append(plots.draw_eval(evals.rows, paths.plots))
     outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics)]
     if evals.rows:
         outputs.append(("greedy evaluations", paths.evals))
