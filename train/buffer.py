@@ -61,8 +61,8 @@ def add(buffer: ReplayBuffer, obs, actions, rewards, dones, firsts) -> ReplayBuf
         frames=buffer.frames.at[i].set(obs[:, -1]),
         actions=buffer.actions.at[i].set(actions.astype(jnp.uint8)),
         rewards=buffer.rewards.at[i].set(rewards.astype(jnp.float32)),
-        dones=buffer.dones.at[i].set(dones),
-        firsts=buffer.firsts.at[i].set(firsts),
+        dones=buffer.dones.at[i].set(jnp.asarray(dones, bool)),
+        firsts=buffer.firsts.at[i].set(jnp.asarray(firsts, bool)),
         count=buffer.count + 1,
     )
 
