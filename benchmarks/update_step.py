@@ -177,20 +177,20 @@ def machine_facts() -> dict:
 # ----------------------------------------------------------------------------------------------
 
 
-class LinenQNetwork(nn.Module):
-    """The Nature CNN with ``flax.linen.Conv`` (NHWC), same parameter shapes as NatureQNetwork."""
+class LinenConv(nn.Module):
+    """``flax.linen.Conv`` (XLA convolutions, NHWC) as a ``NatureQNetwork`` conv."""
 
-    num_actions: int
+    features: int
+    kernel_size: int
+    stride: int
 
     @nn.compact
-    def __call__(self, obs):
-        x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
-        x = nn.relu(nn.Conv(32, (8, 8), (4, 4), padding="VALID")(x))
-        x = nn.relu(nn.Conv(64, (4, 4), (2, 2), padding="VALID")(x))
-        x = nn.relu(nn.Conv(64, (3, 3), (1, 1), padding="VALID")(x))
-        x = x.reshape(x.shape[:-3] + (-1,))
-        x = nn.relu(nn.Dense(512)(x))
-        return nn.Dense(self.num_actions)(x)
+    def __call__(self, x):
+        k, s = self.kernel_size, self.stride
+        return nn.Conv(self.features, (k, k), (s, s), padding="VALID")(x)
+
+
+LinenQNetwork = functools.partial(NatureQNetwork, conv=LinenConv)
 
 
 def _patch_conv(x, kernel, bias, k, s, dtype):
@@ -295,25 +295,8 @@ class CanonicalConv(nn.Module):
         return canonical_conv(x, kernel, self.stride) + bias
 
 
-class CanonicalConvQNetwork(nn.Module):
-    """The Nature CNN with ``canonical_conv`` (lax.conv + hand-written canonical VJP), NHWC."""
-
-    num_actions: int
-    dueling: bool = False
-
-    @nn.compact
-    def __call__(self, obs):
-        x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
-        x = nn.relu(CanonicalConv(32, 8, 4)(x))
-        x = nn.relu(CanonicalConv(64, 4, 2)(x))
-        x = nn.relu(CanonicalConv(64, 3, 1)(x))
-        x = x.reshape(x.shape[:-3] + (-1,))
-        if not self.dueling:
-            x = nn.relu(nn.Dense(512)(x))
-            return nn.Dense(self.num_actions)(x)
-        value = nn.Dense(1)(nn.relu(nn.Dense(512)(x)))
-        advantage = nn.Dense(self.num_actions)(nn.relu(nn.Dense(512)(x)))
-        return value + advantage - advantage.mean(axis=-1, keepdims=True)
+# The Nature CNN with ``canonical_conv`` (lax.conv + hand-written canonical VJP), NHWC.
+CanonicalConvQNetwork = functools.partial(NatureQNetwork, conv=CanonicalConv)
 
 
 def make_network(name):

@@ -51,13 +51,16 @@ class PatchConv(nn.Module):
 class NatureQNetwork(nn.Module):
     num_actions: int
     dueling: bool = False
+    # The convolution module, constructed as conv(features, kernel_size, stride): benchmarks swap
+    # in other formulations of the same layer to time them inside the same network.
+    conv: type = PatchConv
 
     @nn.compact
     def __call__(self, obs):
         x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
-        x = nn.relu(PatchConv(32, 8, 4)(x))
-        x = nn.relu(PatchConv(64, 4, 2)(x))
-        x = nn.relu(PatchConv(64, 3, 1)(x))
+        x = nn.relu(self.conv(32, 8, 4)(x))
+        x = nn.relu(self.conv(64, 4, 2)(x))
+        x = nn.relu(self.conv(64, 3, 1)(x))
         x = x.reshape(x.shape[:-3] + (-1,))
         if not self.dueling:
             x = nn.relu(nn.Dense(512)(x))

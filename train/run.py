@@ -172,7 +172,7 @@ def run(args) -> int:
         if writer:
             metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
         best_score = meta["best_score"]
-        started -= meta.get("seconds", 0.0)  # minutes in eval.csv count the whole run, across resumes
+        earlier_seconds = meta.get("seconds", 0.0)
     else:
         state = trainer.init(key)
         log = metrics.MetricsFile(paths.metrics, writable=writer)
@@ -183,7 +183,9 @@ def run(args) -> int:
         if writer:
             metrics.save_probe_obs(paths.snapshots, probe_obs)
         best_score = -math.inf
-    compile_note = f"initialised in {time.perf_counter() - started - (meta.get('seconds', 0.0) if args.resume else 0.0):.1f} s"
+        earlier_seconds = 0.0
+    compile_note = f"initialised in {time.perf_counter() - started:.1f} s"
+    started -= earlier_seconds  # minutes in eval.csv count the whole run, across resumes
     player = None
     if config.eval_every:
         from train.play import make_player
