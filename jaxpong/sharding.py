@@ -46,7 +46,6 @@ class Shards:
         """Mean over the shards of a per-shard value (``x`` itself when unsharded)."""
         return x if self.count == 1 else jax.lax.pmean(x, self.axis_name)
 
-
     def combine(self, tree):
         """Sum per-device parts in one all-reduce: int32 leaves are added, and every other leaf must
         be non-zero on at most one device (each device fills in its own elements).

@@ -71,10 +71,8 @@ def draw_figures(rows: list[dict], directory: Path) -> list[Path]:
     return paths
 
 
-def draw_eval(rows: list[dict], directory: Path) -> Path | None:
-    """``eval_score.png`` from ``eval.csv`` rows; None when there are none."""
-    if not rows:
-        return None
+def draw_eval(rows: list[dict], directory: Path) -> Path:
+    """``eval_score.png`` from ``eval.csv`` rows (at least one)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     col = {k: np.array([r[k] for r in rows], dtype=float) for k in ("agent_steps", "minutes", "mean_score", "min_score", "max_score")}
