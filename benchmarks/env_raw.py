@@ -32,9 +32,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
-import subprocess
 import time
 
 import jax
@@ -43,6 +41,7 @@ import numpy as np
 
 from jaxpong import env
 from jaxpong.state import initial_state
+from machine import cpu_model, git_rev, timed
 
 DEFAULT_NUM_ENVS = (1, 4, 16, 64, 256, 1024, 4096)
 
@@ -99,33 +98,6 @@ def default_frames(num_envs: int, total: int) -> int:
     return max(total // num_envs, 4)
 
 
-_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-
-
-def _busy_cpu_s() -> float:
-    """CPU-seconds all cores of the machine have been busy (from /proc/stat; 0 where unavailable)."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except OSError:
-        return 0.0
-    return (sum(v) - v[3] - v[4]) / _HZ  # minus idle and iowait
-
-
-def timed(fn):
-    """Run ``fn()``; return ``(wall_s, own_cores, other_cores)``.
-
-    ``own_cores``: this process's CPU time / wall (threads included); ``other_cores``: the rest of
-    the machine's busy CPU time / wall, i.e. how many cores other processes took meanwhile.
-    """
-    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), _busy_cpu_s()
-    fn()
-    wall = time.perf_counter() - t0
-    own = sum(os.times()[:2]) - own0
-    other = max(_busy_cpu_s() - busy0 - own, 0.0)
-    return wall, own / wall, other / wall
-
-
 # A run is "clean" when other processes kept fewer than this many cores busy during it.
 CLEAN_OTHER_CORES = 0.25
 
@@ -135,16 +107,21 @@ def repeat_runs(run_once, repeats: int, max_extra: int):
     fastest run so far was not clean (another process took CPU during it)."""
     runs = [run_once() for _ in range(repeats)]
     for _ in range(max_extra):
-        if min(runs)[2] < CLEAN_OTHER_CORES:
+        if fastest(runs)[2] < CLEAN_OTHER_CORES:
             break
         runs.append(run_once())
     return runs
 
 
+def fastest(runs):
+    """The ``timed`` result with the shortest wall time."""
+    return min(runs, key=lambda r: r[0])
+
+
 def summarize(frames: int, runs):
     """frames/s of the best and the median run; cores used (own, other) during the best run."""
-    walls = [w for w, _, _ in runs]
-    _, own, other = min(runs)
+    walls = [r[0] for r in runs]
+    _, own, other, _ = fastest(runs)
     return {
         "runs": len(runs),
         "fps_best": frames / min(walls),
@@ -252,27 +229,6 @@ def bench_ale_raw(num_frames: int, repeats: int, max_extra: int, seed: int = 0):
 
 
 # --------------------------------------------------------------------------------------------------
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def git_rev() -> str:
-    try:
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        out = subprocess.run(["git", "-C", root, "describe", "--always", "--dirty"],
-                             capture_output=True, text=True, timeout=10)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def main(argv=None):

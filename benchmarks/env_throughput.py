@@ -45,11 +45,8 @@ code, is what makes runs differ.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
-import platform
 import statistics
-import subprocess
 import time
 
 import jax
@@ -59,8 +56,11 @@ import numpy as np
 import jaxpong
 from jaxpong.vector import VectorEnv
 from jaxpong.wrappers import AtariEnv, AtariParams, AtariPreprocessing, FrameStackObservation
+from machine import cpu_model, git_rev, timed
 
 DEFAULT_NUM_ENVS = (8, 64, 256, 1024)
+# the sources whose digest the report prints beside the git revision
+JAXPONG_SOURCES = ("wrappers.py", "render.py", "vector.py", "game.py", "env.py")
 FRAMES_PER_STEP = 4
 REFERENCE_N = 8
 BRIEF_ENVPOOL_REFERENCE = 4400.0  # EnvPool Pong-v5, 8 envs, steps/s, as quoted in the brief
@@ -85,29 +85,6 @@ ENVPOOL_KWARGS = dict(
 # --------------------------------------------------------------------------------------------------
 # timing helpers
 # --------------------------------------------------------------------------------------------------
-
-_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-
-
-def _busy_cpu_s() -> float:
-    """CPU-seconds all cores of the machine have been busy (from /proc/stat; 0 where unavailable)."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except OSError:
-        return 0.0
-    return (sum(v) - v[3] - v[4]) / _HZ  # minus idle and iowait
-
-
-def timed(fn):
-    """Run ``fn()``; return ``(wall_s, own_cores, other_cores, result)``."""
-    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), _busy_cpu_s()
-    out = fn()
-    wall = time.perf_counter() - t0
-    own = sum(os.times()[:2]) - own0
-    other = max(_busy_cpu_s() - busy0 - own, 0.0)
-    return wall, own / wall, other / wall, out
-
 
 def summarize(steps: int, runs) -> dict:
     walls = [r[0] for r in runs]
@@ -519,35 +496,6 @@ def trace_profile(env, params, num_envs: int, num_steps: int, top: int | None = 
 # --------------------------------------------------------------------------------------------------
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def git_rev() -> str:
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    try:
-        out = subprocess.run(["git", "-C", root, "describe", "--always", "--dirty"],
-                             capture_output=True, text=True, timeout=10)
-        rev = out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        rev = "unknown"
-    digest = hashlib.sha256()
-    for name in ("wrappers.py", "render.py", "vector.py", "game.py", "env.py"):
-        try:
-            with open(os.path.join(root, "jaxpong", name), "rb") as f:
-                digest.update(f.read())
-        except OSError:
-            pass
-    return f"{rev} (jaxpong/*.py sha256 {digest.hexdigest()[:12]})"
-
-
 def _ratio(x, ref):
     return f"{x / ref:7.2f}" if ref else f"{'-':>7}"
 
@@ -595,7 +543,7 @@ def main(argv=None):
 
     nproc = os.cpu_count() or 1
     dev = jax.devices()[0]
-    print(f"jaxpong {git_rev()}")
+    print(f"jaxpong {git_rev(tuple(f'jaxpong/{n}' for n in JAXPONG_SOURCES))}")
     print(f"jax {jax.__version__} on {dev.platform} ({dev.device_kind}) | nproc {nproc} | CPU {cpu_model()} | "
           f"numpy {np.__version__}")
     print("steps/s = agent steps/s summed over envs (best of the timed runs, median in brackets); "

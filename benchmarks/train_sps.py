@@ -83,7 +83,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from update_step import CanonicalConvQNetwork, busy_cpu_s, cpu_model, make_torch_dqn  # noqa: E402
+from machine import LoadClock, cpu_model  # noqa: E402
+from update_step import CanonicalConvQNetwork, make_torch_dqn  # noqa: E402
 
 import train.loop as train_loop  # noqa: E402
 from train.config import Config  # noqa: E402
@@ -223,17 +224,14 @@ class CleanRLVariant:
 
 
 def time_block(variant, block_s):
-    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), busy_cpu_s()
-    steps = updates = 0
+    clock, steps, updates = LoadClock(), 0, 0
     while True:
         s, u = variant.chunk()
         steps, updates = steps + s, updates + u
-        wall = time.perf_counter() - t0
-        if wall >= block_s:
+        if time.perf_counter() - clock.t0 >= block_s:
             break
-    own = sum(os.times()[:2]) - own0
-    other = max(busy_cpu_s() - busy0 - own, 0.0)
-    return {"sps": steps / wall, "steps": steps, "updates": updates, "own": own / wall, "other": other / wall}
+    wall, own, other = clock.read()
+    return {"sps": steps / wall, "steps": steps, "updates": updates, "own": own, "other": other}
 
 
 def run_setting(args, train_every, envs, num_actions):

@@ -121,39 +121,19 @@ import jax.numpy as jnp  # noqa: E402
 import flax.linen as nn  # noqa: E402
 import numpy as np  # noqa: E402
 
-from train.network import NatureQNetwork, PatchConv  # noqa: E402
+from train.network import NatureQNetwork  # noqa: E402
 from train.update import make_optimizer, make_update  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from machine import LoadClock, cpu_model  # noqa: E402
 
 NUM_ACTIONS = 3
 LR, ADAM_EPS, MAX_GRAD_NORM, HUBER, GAMMA, N_STEP = 1e-4, 1.5e-4, 10.0, 1.0, 0.99, 3
 
 
 # ----------------------------------------------------------------------------------------------
-# Machine facts and load
+# Machine facts
 # ----------------------------------------------------------------------------------------------
-
-_HZ = os.sysconf("SC_CLK_TCK")
-
-
-def busy_cpu_s() -> float:
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except OSError:
-        return 0.0
-    return (sum(v) - v[3] - v[4]) / _HZ
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
 
 def machine_facts() -> dict:
     facts = {"nproc": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)), "cpu": cpu_model(),
@@ -496,17 +476,14 @@ def time_block(variant, block_s):
     """(seconds per update, own cores, other cores) over at least one call and about block_s."""
     if hasattr(variant, "prepare"):
         variant.prepare()
-    t0, own0, busy0 = time.perf_counter(), sum(os.times()[:2]), busy_cpu_s()
-    calls = 0
+    clock, calls = LoadClock(), 0
     while True:
         variant.call()
         calls += 1
-        wall = time.perf_counter() - t0
-        if wall >= block_s:
+        if time.perf_counter() - clock.t0 >= block_s:
             break
-    own = sum(os.times()[:2]) - own0
-    other = max(busy_cpu_s() - busy0 - own, 0.0)
-    return wall / (calls * variant.k), own / wall, other / wall
+    wall, own, other = clock.read()
+    return wall / (calls * variant.k), own, other
 
 
 def check_canonical_conv():
