@@ -54,7 +54,8 @@ def pipeline_settings(env) -> PipelineSettings:
 class AlePongDQN:
     """Real ALE Pong with jaxpong's PongDQN-v0 observations and actions; rewards are ALE's raw ones."""
 
-    def __init__(self, settings: PipelineSettings, repeat_action_probability: float = 0.0):
+    def __init__(self, settings: PipelineSettings, repeat_action_probability: float = 0.0,
+                 max_num_frames_per_episode: int = 108_000):
         try:
             import ale_py
             import cv2  # noqa: F401
@@ -64,7 +65,8 @@ class AlePongDQN:
 
         gym.register_envs(ale_py)
         self.settings = settings
-        self.env = gym.make("ALE/Pong-v5", frameskip=1, repeat_action_probability=repeat_action_probability)
+        self.env = gym.make("ALE/Pong-v5", frameskip=1, repeat_action_probability=repeat_action_probability,
+                            max_num_frames_per_episode=max_num_frames_per_episode)
         self.ale = self.env.unwrapped.ale
         top, bottom, left, right = settings.crop
         self._crop = (slice(top, bottom), slice(left, right))
@@ -113,26 +115,27 @@ class AlePongDQN:
 
 
 def play_ale(config, network, params, episodes: int, seed: int, epsilon: float = 0.0,
-             repeat_action_probability: float = 0.0) -> np.ndarray:
-    """Raw scores of ``episodes`` games of real ALE played by ``network`` (epsilon-greedy)."""
+             repeat_action_probability: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(scores, truncated)`` of ``episodes`` games of real ALE played by ``network``
+    (epsilon-greedy): raw scores, and whether the frame limit ended a game before either side won."""
     import jax
     import jax.numpy as jnp
 
     env, _ = config.make_env()
-    game = AlePongDQN(pipeline_settings(env), repeat_action_probability)
+    game = AlePongDQN(pipeline_settings(env), repeat_action_probability, config.max_num_frames_per_episode)
     act = jax.jit(lambda obs: jnp.argmax(network.apply(params, obs[None])[0]))
     rng = np.random.default_rng(seed)
-    scores = []
+    scores, cut = [], []
     for episode in range(episodes):
         obs = game.reset(seed=seed + episode)
-        total, done = 0.0, False
-        while not done:
+        total, terminated, truncated = 0.0, False, False
+        while not (terminated or truncated):
             if rng.random() < epsilon:
                 action = int(rng.integers(env.num_actions))
             else:
                 action = int(act(obs))
             obs, reward, terminated, truncated = game.step(action)
             total += reward
-            done = terminated or truncated
         scores.append(total)
-    return np.array(scores)
+        cut.append(truncated and not terminated)
+    return np.array(scores), np.array(cut)

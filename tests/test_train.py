@@ -325,6 +325,21 @@ def test_evaluate_prints_scores_and_the_mean_line(full_run):
     lines = ev.stdout.strip().splitlines()
     assert lines[0].startswith("episode 1: score ") and lines[-1].startswith("mean score: ")
     assert lines[-1].endswith("over 2 episodes (jaxpong)")
+    # 500-frame games (TINY) end long before anyone reaches 21: every one is reported as cut off.
+    assert all(line.endswith("(cut off by the 500-frame limit, game unfinished)") for line in lines[:2])
+    assert lines[2] == "2 of 2 games were cut off by the 500-frame limit before either side reached 21"
+
+
+def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run):
+    """Real ALE gets the run's ``--max-num-frames-per-episode``, so both backends play the same
+    game length and a game ALE cuts off is reported as unfinished, not as a result."""
+    out, _ = full_run
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "1", "--backend", "ale"],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    lines = [line for line in ev.stdout.strip().splitlines() if not line.startswith(("A.L.E", "[Powered"))]
+    assert lines[0].startswith("episode 1: score ") and lines[0].endswith("(cut off by the 500-frame limit, game unfinished)")
+    assert lines[-1].endswith("over 1 episodes (ale, repeat_action_probability=0.0)")
 
 
 def test_analysis_notebook_runs_on_a_tiny_run(full_run, monkeypatch):

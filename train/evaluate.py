@@ -63,17 +63,14 @@ def load_agent(target: Path, which: str = "params"):
 
     from train import checkpoint
     from train.config import Config
-    from train.loop import make_train
+    from train.network import NatureQNetwork
 
     ckpt, config_path = _locate(Path(target), which)
     config = Config.from_dict(json.loads(config_path.read_text()))
-    from train.network import NatureQNetwork
-
     env, env_params = config.make_env()
     network = NatureQNetwork(num_actions=env.num_actions, dueling=config.dueling)
     template = {"params": jax.eval_shape(network.init, jax.random.PRNGKey(0), np.zeros((1,) + env.observation_shape, np.uint8))}
     tree, _ = checkpoint.load(ckpt, template)
-    del make_train
     return config, env, env_params, network, tree["params"]
 
 
@@ -84,18 +81,22 @@ def main(argv=None) -> int:
         if args.backend == "jaxpong":
             from train.play import play_jaxpong
 
-            scores, finished = play_jaxpong(env, env_params, network, params, args.episodes, args.seed, args.epsilon)
+            scores, finished, truncated = play_jaxpong(env, env_params, network, params, args.episodes, args.seed, args.epsilon)
             if not finished.all():
                 raise ValueError(f"{int((~finished).sum())} episodes did not finish within 27,000 agent steps")
         else:
             from env.dqn_ale import play_ale
 
-            scores = play_ale(config, network, params, args.episodes, args.seed, args.epsilon, args.repeat_action_probability)
+            scores, truncated = play_ale(config, network, params, args.episodes, args.seed, args.epsilon,
+                                         args.repeat_action_probability)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    for i, s in enumerate(scores):
-        print(f"episode {i + 1}: score {s:+.0f}")
+    limit = f"the {config.max_num_frames_per_episode:,}-frame limit"
+    for i, (s, cut) in enumerate(zip(scores, truncated)):
+        print(f"episode {i + 1}: score {s:+.0f}" + (f" (cut off by {limit}, game unfinished)" if cut else ""))
+    if truncated.any():
+        print(f"{int(truncated.sum())} of {len(scores)} games were cut off by {limit} before either side reached 21")
     label = f"{args.backend}" + (f", repeat_action_probability={args.repeat_action_probability}" if args.backend == "ale" else "")
     print(f"mean score: {np.mean(scores):.2f} ± {np.std(scores):.2f} over {len(scores)} episodes ({label})")
     return 0

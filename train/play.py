@@ -12,8 +12,10 @@ from jaxpong.vector import VectorEnv
 
 def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, max_steps: int = 27_000,
                 chunk: int = 1_000):
-    """``play(params, seed) -> (scores, finished)``: raw scores (agent - opponent) of ``episodes``
-    games played in parallel, epsilon-greedy, at most ``max_steps`` agent steps each.
+    """``play(params, seed) -> (scores, finished, truncated)``: raw scores (agent - opponent) of
+    ``episodes`` games played in parallel, epsilon-greedy, at most ``max_steps`` agent steps each;
+    ``truncated`` marks games the env's frame limit ended before either side reached 21 (a greedy
+    agent in deterministic Pong can fall into a rally that repeats until then).
 
     The parameters are an argument of the jitted chunk, so a trainer evaluating every so often
     compiles it once; the host checks between chunks whether every game has ended.
@@ -23,15 +25,16 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
     @jax.jit
     def run(params, carry):
         def body(c, _):
-            obs, state, key, scores, finished = c
+            obs, state, key, scores, finished, cut = c
             key, k_eps, k_rand, k_env = jax.random.split(key, 4)
             greedy = jnp.argmax(network.apply(params, obs), axis=-1)
             explore = jax.random.uniform(k_eps, (episodes,)) < epsilon
             actions = jnp.where(explore, jax.random.randint(k_rand, (episodes,), 0, env.num_actions), greedy)
-            obs, state, _, _, _, info = venv.transition(k_env, state, actions, env_params)
+            obs, state, _, terminated, truncated, info = venv.transition(k_env, state, actions, env_params)
             ended = info["done"] & ~finished
             scores = jnp.where(ended, info["episode"]["raw_return"], scores)
-            return (obs, state, key, scores, finished | info["done"]), None
+            cut = jnp.where(ended, truncated & ~terminated, cut)
+            return (obs, state, key, scores, finished | info["done"], cut), None
 
         return jax.lax.scan(body, carry, None, length=chunk)[0]
 
@@ -41,19 +44,19 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
         key = jax.random.PRNGKey(seed)
         key, k0 = jax.random.split(key)
         obs, state = start(k0)
-        carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool))
+        carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool), jnp.zeros(episodes, bool))
         for _ in range(0, max_steps, chunk):
             carry = run(params, carry)
             if bool(carry[4].all()):
                 break
-        return np.asarray(carry[3]), np.asarray(carry[4])
+        return np.asarray(carry[3]), np.asarray(carry[4]), np.asarray(carry[5])
 
     return play
 
 
 def play_jaxpong(env, env_params, network, params, episodes: int, seed: int, epsilon: float = 0.0,
                  max_steps: int = 27_000, chunk: int = 1_000):
-    """Raw scores (agent - opponent) of ``episodes`` games played in parallel, epsilon-greedy."""
+    """``(scores, finished, truncated)`` of ``episodes`` games played in parallel (see ``make_player``)."""
     return make_player(env, env_params, network, episodes, epsilon, max_steps, chunk)(params, seed)
 
 

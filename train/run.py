@@ -47,45 +47,26 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Paths:
+    """Where a run directory keeps each of its records, so that no two places spell a name."""
+
     root: Path
+    config: Path
+    metrics: Path
+    evals: Path
+    snapshots: Path
+    plots: Path
+    latest: Path
+    best: Path
+    params: Path
 
-    @property
-    def config(self):
-        return self.root / "config.json"
-
-    @property
-    def metrics(self):
-        return self.root / "metrics.csv"
-
-    @property
-    def snapshots(self):
-        return self.root / "q_snapshots"
-
-    @property
-    def checkpoints(self):
-        return self.root / "checkpoints"
-
-    @property
-    def evals(self):
-        return self.root / "eval.csv"
-
-    @property
-    def latest(self):
-        return self.checkpoints / "latest.npz"
-
-    @property
-    def best(self):
-        return self.checkpoints / "best.npz"
-
-    @property
-    def params(self):
-        return self.checkpoints / "params.npz"
-
-    @property
-    def plots(self):
-        return self.root / "plots"
+    @classmethod
+    def of(cls, root: Path) -> "Paths":
+        ckpt = root / "checkpoints"
+        return cls(root=root, config=root / "config.json", metrics=root / "metrics.csv", evals=root / "eval.csv",
+                   snapshots=root / "q_snapshots", plots=root / "plots", latest=ckpt / "latest.npz",
+                   best=ckpt / "best.npz", params=ckpt / "params.npz")
 
 
 def _new_run(args) -> tuple[Paths, Config]:
@@ -93,7 +74,7 @@ def _new_run(args) -> tuple[Paths, Config]:
     if args.out is None and jax.process_count() > 1:
         raise RunError("a multi-process run needs --out (a directory every process can reach)")
     root = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    paths = Paths(root)
+    paths = Paths.of(root)
     if distributed.is_writer():
         if root.exists() and (not root.is_dir() or any(root.iterdir())):
             raise RunError(f"--out {root} already exists and is not empty; pick another directory or --resume it")
@@ -103,7 +84,7 @@ def _new_run(args) -> tuple[Paths, Config]:
 
 
 def _resumed_run(args) -> tuple[Paths, Config]:
-    paths = Paths(args.resume)
+    paths = Paths.of(args.resume)
     if not paths.config.is_file():
         raise RunError(f"--resume {args.resume}: no config.json there; is it a run directory?")
     try:
@@ -245,7 +226,7 @@ def run(args) -> int:
             # (no collective, so none waits on another), and only the writer records them.
             last_eval = done_steps
             params = _local_copy(state.params)
-            scores, finished = player(params, config.seed + EVAL_SEED_OFFSET)
+            scores, finished, _ = player(params, config.seed + EVAL_SEED_OFFSET)
             scores = scores[finished]
             row = {"agent_steps": done_steps, "minutes": (time.perf_counter() - started) / 60, "episodes": int(finished.sum()),
                    "mean_score": float(scores.mean()) if scores.size else math.nan,
@@ -273,14 +254,12 @@ def run(args) -> int:
         return 0
 
     figures = plots.draw_figures(log.rows, paths.plots)
-    if evals.rows:
-        figures.append(plots.draw_eval(evals.rows, paths.plots))
     outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics)]
     if evals.rows:
+        figures.append(plots.draw_eval(evals.rows, paths.plots))
         outputs.append(("greedy evaluations", paths.evals))
-    outputs += [
-               ("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
-               ("parameters", paths.params)]
+    outputs += [("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
+                ("parameters", paths.params)]
     if paths.best.exists():
         outputs.append(("best parameters (greedy evaluation)", paths.best))
     outputs += [("figure", p) for p in figures]
