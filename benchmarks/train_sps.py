@@ -285,7 +285,11 @@ def run_setting(args, train_every, envs, num_actions):
 
 def main():
     args = ARGS
-    import torch
+    try:
+        import torch
+    except ModuleNotFoundError:
+        sys.exit("train_sps.py times CleanRL's PyTorch DQN as the reference beside jaxpong, so it needs torch: "
+                 "pip install torch --index-url https://download.pytorch.org/whl/cpu")
 
     facts = {"nproc": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(), "jax": jax.__version__,
              "torch": torch.__version__, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")}
