@@ -114,15 +114,15 @@ class AlePongDQN:
         return self.stack.copy(), reward, terminated, truncated
 
 
-def play_ale(config, network, params, episodes: int, seed: int, epsilon: float = 0.0,
+def play_ale(env, env_params, network, params, episodes: int, seed: int, epsilon: float = 0.0,
              repeat_action_probability: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """``(scores, truncated)`` of ``episodes`` games of real ALE played by ``network``
-    (epsilon-greedy): raw scores, and whether the frame limit ended a game before either side won."""
+    """``(scores, truncated)`` of ``episodes`` games of real ALE played by ``network`` (epsilon-greedy)
+    through the pipeline and frame limit of the jaxpong ``env``/``env_params`` it was trained on:
+    raw scores, and whether the frame limit ended a game before either side won."""
     import jax
     import jax.numpy as jnp
 
-    env, _ = config.make_env()
-    game = AlePongDQN(pipeline_settings(env), repeat_action_probability, config.max_num_frames_per_episode)
+    game = AlePongDQN(pipeline_settings(env), repeat_action_probability, env_params.max_num_frames_per_episode)
     act = jax.jit(lambda obs: jnp.argmax(network.apply(params, obs[None])[0]))
     rng = np.random.default_rng(seed)
     scores, cut = [], []

@@ -77,7 +77,7 @@ def load_agent(target: Path, which: str = "params"):
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        config, env, env_params, network, params = load_agent(args.target, args.checkpoint)
+        _, env, env_params, network, params = load_agent(args.target, args.checkpoint)
         if args.backend == "jaxpong":
             from train.play import play_jaxpong
 
@@ -87,12 +87,12 @@ def main(argv=None) -> int:
         else:
             from env.dqn_ale import play_ale
 
-            scores, truncated = play_ale(config, network, params, args.episodes, args.seed, args.epsilon,
+            scores, truncated = play_ale(env, env_params, network, params, args.episodes, args.seed, args.epsilon,
                                          args.repeat_action_probability)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    limit = f"the {config.max_num_frames_per_episode:,}-frame limit"
+    limit = f"the {env_params.max_num_frames_per_episode:,}-frame limit"
     for i, (s, cut) in enumerate(zip(scores, truncated)):
         print(f"episode {i + 1}: score {s:+.0f}" + (f" (cut off by {limit}, game unfinished)" if cut else ""))
     if truncated.any():
