@@ -22,7 +22,7 @@ class Config:
     env: str = _f("PongDQN-v0", "jaxpong.make id to train on")
     max_num_frames_per_episode: int = _f(108_000, "emulator frames per episode before truncation (ALE's cap)")
     num_envs: int = _f(8, "parallel environments (vmapped)")
-    total_steps: int = _f(2_000_000, "agent steps to train for, summed over all envs")
+    total_steps: int = _f(1_200_000, "agent steps to train for, summed over all envs")
     seed: int = _f(0, "PRNG seed of the whole run")
     devices: int = _f(0, "devices to split envs, replay and batch across (0 = all; with jax.distributed, all processes' devices)")
     chunk_steps: int = _f(512, "vector-env steps per jitted lax.scan chunk (host is visited between chunks)")
@@ -34,6 +34,9 @@ class Config:
     train_every: int = _f(1, "vector-env steps between updates (1 with 8 envs = one update per 8 transitions)")
     # Learning
     learning_rate: float = _f(1e-4, "Adam learning rate")
+    learning_rate_final: float = _f(1e-5, "Adam learning rate from --lr-decay-end on (= --learning-rate: constant)")
+    lr_decay_start: int = _f(600_000, "agent step at which the learning rate starts to fall linearly")
+    lr_decay_end: int = _f(1_200_000, "agent step at which the learning rate reaches --learning-rate-final")
     adam_eps: float = _f(1.5e-4, "Adam epsilon")
     max_grad_norm: float = _f(10.0, "gradient clipping by global norm")
     gamma: float = _f(0.99, "discount")
@@ -48,8 +51,8 @@ class Config:
     # worth more than winning it, so the default keeps the paper's terms at a tenth of its weight.
     reward_point: float = _f(75.0, "shaped reward per point the agent scores (paper: +75)")
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
-    reward_aligned: float = _f(1.5, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
-    reward_hit: float = _f(30.0, "shaped reward per paddle hit (paper: +30)")
+    reward_aligned: float = _f(0.15, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
+    reward_hit: float = _f(3.0, "shaped reward per paddle hit (paper: +30)")
     # Exploration
     epsilon_schedule: str = _f("episode", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
     epsilon_start: float = _f(1.0, "initial epsilon")
@@ -80,6 +83,12 @@ class Config:
                 bad(name, "must be in [0, 1]")
         if self.learning_rate <= 0:
             bad("learning_rate", "must be > 0")
+        if self.learning_rate_final < 0:
+            bad("learning_rate_final", "must be >= 0")
+        if self.lr_decay_start < 0:
+            bad("lr_decay_start", "must be >= 0")
+        if self.lr_decay_end < self.lr_decay_start:
+            bad("lr_decay_end", f"must be >= --lr-decay-start {self.lr_decay_start}")
         if self.epsilon_schedule not in ("episode", "linear"):
             bad("epsilon_schedule", "must be 'episode' or 'linear'")
         if self.devices < 0:
@@ -95,6 +104,14 @@ class Config:
         if self.env not in REGISTRY:
             bad("env", f"unknown env id; registered ids are {', '.join(REGISTRY)}")
         return self
+
+    def updates_by(self, agent_steps: int) -> int:
+        """Updates done once ``agent_steps`` steps have been taken: one every ``train_every``
+        vector steps from the first vector step that has ``learning_starts`` steps behind it."""
+        first = -(-self.learning_starts // self.num_envs)
+        first = -(-first // self.train_every) * self.train_every
+        last = agent_steps // self.num_envs
+        return max(0, (last - 1 - first) // self.train_every + 1) if last > first else 0
 
     def make_env(self):
         """``jaxpong.make`` of this run's env, truncation and shaping weights: ``(env, params)``."""

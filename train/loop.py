@@ -120,7 +120,10 @@ def make_train(config: Config) -> Trainer:
     venv = VectorEnv(env, n, shards)
     local_n = venv.local_envs
     network = NatureQNetwork(num_actions=a, dueling=config.dueling)
-    optimizer = make_optimizer(config.learning_rate, config.adam_eps, config.max_grad_norm)
+    decay_begin = config.updates_by(config.lr_decay_start)
+    optimizer = make_optimizer(config.learning_rate, config.adam_eps, config.max_grad_norm,
+                               config.learning_rate_final, decay_begin,
+                               config.updates_by(config.lr_decay_end) - decay_begin)
     update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta, shards)
     frame_shape = env.observation_shape[1:]
 

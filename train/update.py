@@ -10,8 +10,16 @@ import optax
 from jaxpong.sharding import Shards
 
 
-def make_optimizer(learning_rate: float, adam_eps: float, max_grad_norm: float):
-    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=adam_eps))
+def make_optimizer(learning_rate: float, adam_eps: float, max_grad_norm: float,
+                   final_learning_rate: float | None = None, decay_begin: int = 0, decay_updates: int = 0):
+    """Adam after global-norm clipping. The learning rate holds at ``learning_rate`` for
+    ``decay_begin`` updates, then falls linearly to ``final_learning_rate`` over ``decay_updates``:
+    late in a run, smaller steps keep a nearly solved greedy policy from swinging between
+    evaluations. The rate is always a schedule (constant when no final rate is given), so the
+    optimizer state has one structure whatever the settings."""
+    final = learning_rate if final_learning_rate is None else final_learning_rate
+    schedule = optax.linear_schedule(learning_rate, final, max(decay_updates, 1), decay_begin)
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(schedule, eps=adam_eps))
 
 
 def td_targets(returns, discounts, q_next_target, q_next_online=None):
