@@ -141,6 +141,42 @@ def test_one_update_lowers_the_loss_on_a_fixed_batch():
     assert float(loss_after) < float(loss_before)
 
 
+def test_learning_rate_holds_then_falls_linearly_then_holds_at_its_final_value():
+    # A constant gradient g gives Adam bias-corrected moments m = g, v = g^2, so each step moves a
+    # parameter by lr * |g| / (|g| + eps): with |g| = 1 and eps = 1e-8, by lr itself.
+    optimizer = make_optimizer(1e-3, 1e-8, 1e9, final_learning_rate=1e-4, decay_begin=2, decay_updates=3)
+    params = {"w": jnp.zeros(())}
+    opt_state = optimizer.init(params)
+    steps = []
+    for _ in range(7):
+        updates, opt_state = optimizer.update({"w": jnp.ones(())}, opt_state, params)
+        steps.append(-float(updates["w"]))
+    # Updates 0..2 at 1e-3 (the fall starts after update 2), then 1e-3 - 9e-4 * k/3 for k = 1, 2, 3,
+    # then held at 1e-4. (Adam's float32 bias correction is good to about 1e-5 relative.)
+    np.testing.assert_allclose(steps, [1e-3, 1e-3, 1e-3, 7e-4, 4e-4, 1e-4, 1e-4], rtol=1e-4)
+
+
+def test_a_constant_learning_rate_when_no_final_rate_is_given():
+    optimizer = make_optimizer(1e-3, 1e-8, 1e9)
+    params = {"w": jnp.zeros(())}
+    opt_state = optimizer.init(params)
+    for _ in range(3):
+        updates, opt_state = optimizer.update({"w": jnp.ones(())}, opt_state, params)
+        np.testing.assert_allclose(-float(updates["w"]), 1e-3, rtol=1e-4)
+
+
+@pytest.mark.parametrize("num_envs, learning_starts, train_every", [(8, 20_000, 1), (2, 128, 1), (3, 10, 2), (4, 0, 3)])
+def test_updates_by_counts_the_vector_steps_that_update(num_envs, learning_starts, train_every):
+    from train.config import Config
+
+    config = Config(num_envs=num_envs, learning_starts=learning_starts, train_every=train_every)
+    for agent_steps in (0, 1, learning_starts, learning_starts + 5 * num_envs, 50_000):
+        # The trainer updates at vector step v (0-based) when v % train_every == 0 and
+        # v * num_envs >= learning_starts; agent_steps taken means vector steps 0 .. agent_steps // num_envs - 1.
+        expected = sum(1 for v in range(agent_steps // num_envs) if v % train_every == 0 and v * num_envs >= learning_starts)
+        assert config.updates_by(agent_steps) == expected, agent_steps
+
+
 @pytest.mark.parametrize("features, k, s, shape", [(32, 8, 4, (3, 84, 84, 4)), (64, 4, 2, (3, 20, 20, 32)), (64, 3, 1, (3, 9, 9, 64))])
 def test_patch_conv_equals_flax_conv(features, k, s, shape):
     x = jnp.asarray(np.random.default_rng(0).normal(size=shape).astype(np.float32))
@@ -223,6 +259,11 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
         assert -21 <= float(r["min_score"]) <= float(r["mean_score"]) <= float(r["max_score"]) <= 21
     from train import checkpoint
 
+    with np.load(out / "checkpoints" / "latest.npz") as saved:  # the schedule counted every update
+        from train.config import Config
+
+        done = Config(num_envs=2, learning_starts=128).updates_by(768)
+        assert int(saved[".updates"]) == int(saved[".opt_state[1][1].count"]) == done == 320  # 2 envs: vector steps 64..383
     best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
     assert best["eval_mean_score"] == max(float(r["mean_score"]) for r in evals)
     for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "eval_score.png", "greedy_play.gif"):
@@ -295,6 +336,7 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(
         (["--num-envs", "0"], "invalid --num-envs 0"),
         (["--env", "Pong-v4"], "invalid --env 'Pong-v4'"),
         (["--gamma", "1.5"], "invalid --gamma 1.5"),
+        (["--lr-decay-start", "500", "--lr-decay-end", "100"], "invalid --lr-decay-end 100: must be >= --lr-decay-start 500"),
         (["--resume", "/nonexistent/run"], "no config.json"),
     ],
 )

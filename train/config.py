@@ -48,7 +48,8 @@ class Config:
     reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
     # Reward shaping (PongDQN-v0's RewardShaping). The paper's aligned bonus is +15 per step; summed
     # over a ball's approach (~30 steps) it outweighs a point by ~6x, which makes an endless rally
-    # worth more than winning it, so the default keeps the paper's terms at a tenth of its weight.
+    # worth more than winning it. The defaults keep the bonuses small (aligned 1/100, hit 1/10 of the
+    # paper's): of the weights tried on this CPU, they learned to win soonest.
     reward_point: float = _f(75.0, "shaped reward per point the agent scores (paper: +75)")
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
     reward_aligned: float = _f(0.15, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
