@@ -15,6 +15,7 @@ import dataclasses
 import numpy as np
 
 from jaxpong.shaping import RewardShaping
+from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE
 from jaxpong.wrappers import ActionSubset, AtariPreprocessing, FrameStackObservation
 
 
@@ -55,7 +56,7 @@ class AlePongDQN:
     """Real ALE Pong with jaxpong's PongDQN-v0 observations and actions; rewards are ALE's raw ones."""
 
     def __init__(self, settings: PipelineSettings, repeat_action_probability: float = 0.0,
-                 max_num_frames_per_episode: int = 108_000):
+                 max_num_frames_per_episode: int = ALE_MAX_FRAMES_PER_EPISODE):
         try:
             import ale_py
             import cv2  # noqa: F401

@@ -17,6 +17,7 @@ from __future__ import annotations
 import difflib
 
 from jaxpong.shaping import RewardShaping
+from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE
 from jaxpong.wrappers import ActionSubset, AtariEnv, AtariParams, AtariPreprocessing, FrameStackObservation
 
 PLAYFIELD_CROP = (34, 194, 0, 160)  # the rows between the walls, full width
@@ -33,16 +34,16 @@ def _atari(frameskip, repeat_action_probability, full_action_space, max_num_fram
 
 
 def _pong_v5(frameskip=4, repeat_action_probability=0.25, full_action_space=False,
-             max_num_frames_per_episode=108_000):
+             max_num_frames_per_episode=ALE_MAX_FRAMES_PER_EPISODE):
     return _atari(frameskip, repeat_action_probability, full_action_space, max_num_frames_per_episode)
 
 
 def _pong_noframeskip_v4(frameskip=1, repeat_action_probability=0.0, full_action_space=False,
-                         max_num_frames_per_episode=108_000):
+                         max_num_frames_per_episode=ALE_MAX_FRAMES_PER_EPISODE):
     return _atari(frameskip, repeat_action_probability, full_action_space, max_num_frames_per_episode)
 
 
-def _pong_dqn_v0(repeat_action_probability=0.0, max_num_frames_per_episode=108_000, noop_max=30,
+def _pong_dqn_v0(repeat_action_probability=0.0, max_num_frames_per_episode=ALE_MAX_FRAMES_PER_EPISODE, noop_max=30,
                  frame_skip=4, screen_size=84, crop=PLAYFIELD_CROP, stack_size=4,
                  point_reward=75.0, concede_reward=-75.0, aligned_reward=15.0, hit_reward=30.0):
     base, params = _atari(1, repeat_action_probability, False, max_num_frames_per_episode)

@@ -31,6 +31,8 @@ PADDLE_DELTA = 23000
 
 WINNING_SCORE = 21
 
+ALE_MAX_FRAMES_PER_EPISODE = 108_000  # ALE v5's truncation cap (30 minutes at 60 frames/s)
+
 
 @struct.dataclass
 class EnvParams:
@@ -40,7 +42,7 @@ class EnvParams:
     Frameskip and sticky actions are not part of the raw game: they are wrappers (``jaxpong.wrappers``).
     """
 
-    max_num_frames_per_episode: int = 108_000
+    max_num_frames_per_episode: int = ALE_MAX_FRAMES_PER_EPISODE
 
 
 @struct.dataclass

@@ -26,7 +26,7 @@ from flax import struct
 from jaxpong import env as raw
 from jaxpong import render
 from jaxpong.core import Environment, RawPong, select_tree
-from jaxpong.state import EnvParams, EnvState, initial_state
+from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE, EnvParams, EnvState, initial_state
 
 # ALE's 18 actions and, for Pong (a paddle game), the minimal action each one behaves as:
 # the RIGHT family moves the paddle up, the LEFT family down, UP/DOWN do nothing, *FIRE presses FIRE.
@@ -42,7 +42,7 @@ FULL_TO_MINIMAL = np.array([0, 1, 0, 2, 3, 0, 2, 3, 2, 3, 1, 4, 5, 1, 4, 5, 4, 5
 class AtariParams:
     """Runtime parameters of ``AtariEnv`` (gymnasium's names)."""
 
-    max_num_frames_per_episode: int = 108_000
+    max_num_frames_per_episode: int = ALE_MAX_FRAMES_PER_EPISODE
     repeat_action_probability: float = 0.25
 
 

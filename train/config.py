@@ -11,6 +11,8 @@ import dataclasses
 import json
 from dataclasses import dataclass, field, fields
 
+from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE
+
 
 def _f(default, help: str, **kw):
     return field(default=default, metadata={"help": help, **kw})
@@ -20,7 +22,7 @@ def _f(default, help: str, **kw):
 class Config:
     # Run
     env: str = _f("PongDQN-v0", "jaxpong.make id to train on")
-    max_num_frames_per_episode: int = _f(108_000, "emulator frames per episode before truncation (ALE's cap)")
+    max_num_frames_per_episode: int = _f(ALE_MAX_FRAMES_PER_EPISODE, "emulator frames per episode before truncation (ALE's cap)")
     num_envs: int = _f(8, "parallel environments (vmapped)")
     total_steps: int = _f(1_200_000, "agent steps to train for, summed over all envs")
     seed: int = _f(0, "PRNG seed of the whole run")
