@@ -18,7 +18,15 @@ def make_optimizer(learning_rate: float, adam_eps: float, max_grad_norm: float,
     evaluations. The rate is always a schedule (constant when no final rate is given), so the
     optimizer state has one structure whatever the settings."""
     final = learning_rate if final_learning_rate is None else final_learning_rate
-    schedule = optax.linear_schedule(learning_rate, final, max(decay_updates, 1), decay_begin)
+    span = max(decay_updates, 1)
+
+    def schedule(count):
+        # The hold returns the rate itself, not optax.linear_schedule's (lr - final) * 1 + final,
+        # which rounds differently in float32 and, through 1- and 2-device programs that fuse it
+        # differently, let their parameters drift apart by ~1e-4 in 64 updates.
+        fall = learning_rate + (final - learning_rate) * jnp.clip((count - decay_begin) / span, 0.0, 1.0)
+        return jnp.where(count <= decay_begin, learning_rate, fall)
+
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(schedule, eps=adam_eps))
 
 
