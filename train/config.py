@@ -113,8 +113,7 @@ class Config:
         vector steps from the first vector step that has ``learning_starts`` steps behind it."""
         first = -(-self.learning_starts // self.num_envs)
         first = -(-first // self.train_every) * self.train_every
-        last = agent_steps // self.num_envs
-        return max(0, (last - 1 - first) // self.train_every + 1) if last > first else 0
+        return max(0, -(-(agent_steps // self.num_envs - first) // self.train_every))
 
     def make_env(self):
         """``jaxpong.make`` of this run's env, truncation and shaping weights: ``(env, params)``."""

@@ -23,7 +23,7 @@ def make_optimizer(learning_rate: float, adam_eps: float, max_grad_norm: float,
     def schedule(count):
         # The hold returns the rate itself, not optax.linear_schedule's (lr - final) * 1 + final,
         # which rounds differently in float32 and, through 1- and 2-device programs that fuse it
-        # differently, let their parameters drift apart by ~1e-4 in 64 updates.
+        # differently, let their parameters drift apart by up to 1.8e-4 in 64 updates.
         fall = learning_rate + (final - learning_rate) * jnp.clip((count - decay_begin) / span, 0.0, 1.0)
         return jnp.where(count <= decay_begin, learning_rate, fall)
 
