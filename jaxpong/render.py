@@ -1,7 +1,8 @@
 """What the TIA draws for a state: the frame, and the collisions that the next frame's logic reads.
 
-The picture is a handful of rectangles on a background, so it is computed in closed form with
-broadcast comparisons (no per-pixel loops). The one subtle part is the ball: the kernel changes the
+The picture is a handful of small sprites on a static background whose rows are each one colour,
+so a frame is one broadcast of the background plus a few window-sized stamps (paddles, ball, score
+digits): the work per frame is the bytes written, not a composite pass per colour. The one subtle part is the ball: the kernel changes the
 ball's enable register mid-line, so on the right of the screen a ball column can start or end one row
 early depending on branch timing in the same kernel pass (``ball_rows``). Collisions are computed
 from the same geometry, so game logic never needs a rendered image.
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 from importlib import resources
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -142,80 +144,110 @@ def _score_digits(score):
     return jnp.where(score >= 10, score // 10, 10), score % 10
 
 
-def _score_lit(state: EnvState):
-    """bool[20, 160]: lit pixels of the score rows (1-20), from the scores of the last overscan."""
+def _score_glyphs(state: EnvState):
+    """bool[4, 20, 12]: the lit pixels of the four score digits (enemy tens, ones, player tens, ones),
+    from the scores of the last overscan."""
     et, eo = _score_digits(state.shown_score_enemy)
     pt, po = _score_digits(state.shown_score_player)
     # The kernel masks the player's digits with the game-on flag: blank once the game timed out.
     pt = jnp.where(state.game_on, pt, 10)
     po = jnp.where(state.game_on, po, 10)
-    glyphs = jnp.asarray(_DIGITS)[jnp.stack([et, eo, pt, po])]  # (4, 20, 12)
-    pieces, col = [], 0
-    for slot, c0 in enumerate(DIGIT_COLS):
-        pieces += [jnp.zeros((20, c0 - col), bool), glyphs[slot]]
-        col = c0 + 12
-    pieces.append(jnp.zeros((20, WIDTH - col), bool))
-    return jnp.concatenate(pieces, axis=1)
+    return jnp.asarray(_DIGITS)[jnp.stack([et, eo, pt, po])]
 
 
-def colour_masks(state: EnvState):
-    """Per colour role, a bool mask broadcastable to (210, 160), in drawing order (later wins)."""
-    rows = jnp.arange(HEIGHT)[:, None]
-    cols = jnp.arange(WIDTH)[None, :]
+def _in_span(v, lo, hi):
+    return (v >= lo) & (v <= hi)
 
-    def in_rows(lo, hi):
-        return (rows >= lo) & (rows <= hi)
 
-    def in_cols(lo, hi):
-        return (cols >= lo) & (cols <= hi)
+def pixels(state: EnvState, colours, r, c, digits: bool = True):
+    """The frame's pixels at absolute rows ``r`` (shape (h, 1)) and columns ``c`` (shape (1, w)),
+    in ``colours`` (one value per colour role, any dtype): an ``(h, w)`` array.
 
-    in_field = in_rows(*PLAYFIELD)
-    e_top = enemy_top_row(state.enemy_y)
-    enemy = in_field & in_rows(e_top, e_top + PADDLE_HEIGHT - 1) & in_cols(*ENEMY_COLS)
-    p_top = player_top_row(state.player_y)
-    player = in_field & in_rows(p_top, p_top + PADDLE_HEIGHT - 1) & in_cols(*PLAYER_COLS)
-
-    # Ball: playfield and ball have priority over the paddles, and share the wall's colour.
+    Every sprite is a row span times a column span, so a pixel is a few comparisons against
+    per-row and per-column factors: drawing a window costs its own pixels, never the frame's. The
+    TIA's priorities: playfield and ball (white) over the paddles, the HMOVE blank over all.
+    ``digits=False`` leaves out the score (rows 1-20), for windows that cannot reach it.
+    """
+    field = _in_span(r, *PLAYFIELD)
+    wall = _in_span(r, *TOP_WALL) | _in_span(r, *BOTTOM_WALL)
+    e_top, p_top = enemy_top_row(state.enemy_y), player_top_row(state.player_y)
+    enemy = field & _in_span(r, e_top, e_top + PADDLE_HEIGHT - 1) & _in_span(c, *ENEMY_COLS)
+    player = field & _in_span(r, p_top, p_top + PADDLE_HEIGHT - 1) & _in_span(c, *PLAYER_COLS)
     bcols, tops, bottoms, visible = ball_rows(state)
-    ball = visible & (rows >= BALL_FIRST_ROW) & (
-        ((cols == bcols[0]) & (rows >= tops[0]) & (rows <= bottoms[0]))
-        | ((cols == bcols[1]) & (rows >= tops[1]) & (rows <= bottoms[1]))
+    shown = visible & ~state.stale_ball & (r >= BALL_FIRST_ROW)
+    ball = shown & (
+        (_in_span(r, tops[0], bottoms[0]) & (c == bcols[0])) | (_in_span(r, tops[1], bottoms[1]) & (c == bcols[1]))
     )
-    stale = in_rows(*STALE_BALL[0]) & in_cols(*STALE_BALL[1])
-    ball = jnp.where(state.stale_ball, stale, ball)
-    white = in_rows(*TOP_WALL) | in_rows(*BOTTOM_WALL) | ball
+    stale = state.stale_ball & _in_span(r, *STALE_BALL[0]) & _in_span(c, *STALE_BALL[1])
+    if digits:
+        lit = _digits_lit(state, r, c)
+        enemy = enemy | (lit & (c < WIDTH // 2))
+        player = player | (lit & (c >= WIDTH // 2))
+    image = jnp.where(enemy, colours[ENEMY], colours[BG])
+    image = jnp.where(player, colours[PLAYER], image)
+    image = jnp.where(wall | ball | stale, colours[WHITE], image)
+    return jnp.where((r == 0) & (c < 8), colours[BLACK], image)
 
-    # Score digits (rows 1-20), coloured by side.
-    lit = jnp.pad(_score_lit(state), ((SCORE_ROWS[0], HEIGHT - SCORE_ROWS[1] - 1), (0, 0)))
-    enemy = enemy | (lit & (cols < WIDTH // 2))
-    player = player | (lit & (cols >= WIDTH // 2))
-    black = (rows == 0) & (cols < 8)  # the HMOVE blank
-    return {ENEMY: enemy, PLAYER: player, WHITE: white, BLACK: black}
+
+def _digits_lit(state: EnvState, r, c):
+    """bool (h, w): score-digit pixels at rows ``r``, columns ``c``, by a gather into the glyphs."""
+    glyphs = _score_glyphs(state)  # (4, 20, 12)
+    slot = jnp.zeros_like(c)
+    for k, c0 in enumerate(DIGIT_COLS[1:], start=1):
+        slot = jnp.where(c >= c0, k, slot)
+    c0 = jnp.asarray(DIGIT_COLS)[slot]
+    inside = _in_span(r, *SCORE_ROWS) & (c >= c0) & (c < c0 + 12)
+    lit = glyphs[slot, jnp.clip(r - SCORE_ROWS[0], 0, 19), jnp.clip(c - c0, 0, 11)]
+    return inside & lit
 
 
-def _paint(state: EnvState, channels):
-    """Composite the colour masks over the background with the last frame's palette."""
-    colours = role_palette(state, channels)
-    shape = (HEIGHT, WIDTH) + ((len(channels),) if isinstance(channels, list) else ())
-    expand = (lambda m: m[..., None]) if isinstance(channels, list) else (lambda m: m)
-    image = jnp.broadcast_to(colours[BG], shape)
-    for role, mask in colour_masks(state).items():
-        image = jnp.where(expand(mask), colours[role], image)
-    return image
+def _draw(state: EnvState, colours, rows):
+    """Rows ``rows[0]..rows[1]-1`` of the frame, full width, in ``colours``, in one pass over the
+    pixels. The score rows are a band of their own, so only they pay for the glyph lookups."""
+    lo, hi = rows
+    c = jnp.arange(WIDTH, dtype=jnp.int32)[None, :]
+    split = min(max(lo, SCORE_ROWS[1] + 1), hi)
+    bands = [
+        pixels(state, colours, jnp.arange(a, b, dtype=jnp.int32)[:, None], c, digits=with_digits)
+        for a, b, with_digits in ((lo, split, True), (split, hi, False))
+        if a < b
+    ]
+    return bands[0] if len(bands) == 1 else jnp.concatenate(bands, axis=0)
+
+
+def packed_rgb(colours):
+    """(5,) uint32: each role's (R, G, B) packed little-endian, so an RGB frame is drawn as one
+    4-byte word per pixel (what the CPU's vector units handle well) and unpacked at the end."""
+    c = colours.astype(jnp.uint32)
+    return c[:, 0] | (c[:, 1] << 8) | (c[:, 2] << 16)
+
+
+def unpack_rgb(image):
+    """uint32[..., w] packed pixels -> uint8[..., w, 3]."""
+    return jax.lax.bitcast_convert_type(image, jnp.uint8)[..., :3]
 
 
 def role_palette(state: EnvState, channels):
-    """(5, len(channels)) uint8: the colour of each role in the last drawn frame."""
+    """(5, len(channels)) uint8 (or (5,) for one channel): the colour of each role in the last drawn frame."""
     index = (jnp.asarray(ROLE_BASE) + state.colour_offset) & 0xFE
     table = jnp.asarray(NTSC_PALETTE[:, channels])
     return jnp.concatenate([table[index >> 1], table[:1]])  # black = palette index 0
 
 
-def render(state: EnvState):
-    """uint8[210, 160, 3]: the RGB frame ALE's ``getScreenRGB()`` shows for ``state``."""
-    return _paint(state, [0, 1, 2])
+def render(state: EnvState, rows: tuple[int, int] = (0, HEIGHT)):
+    """uint8[210, 160, 3]: the RGB frame ALE's ``getScreenRGB()`` shows for ``state`` (only rows
+    ``rows[0]..rows[1]-1`` of it when a crop needs no more)."""
+    return unpack_rgb(_draw(state, packed_rgb(role_palette(state, [0, 1, 2])), _check_rows(rows)))
 
 
-def render_grayscale(state: EnvState):
-    """uint8[210, 160]: ALE's ``getScreenGrayscale()`` for ``state``, drawn without an RGB detour."""
-    return _paint(state, 3)
+def render_grayscale(state: EnvState, rows: tuple[int, int] = (0, HEIGHT)):
+    """uint8[210, 160]: ALE's ``getScreenGrayscale()`` for ``state``, drawn without an RGB detour
+    (only rows ``rows[0]..rows[1]-1`` of it when a crop needs no more)."""
+    return _draw(state, role_palette(state, 3), _check_rows(rows))
+
+
+def _check_rows(rows):
+    lo, hi = (int(v) for v in rows)
+    if not 0 <= lo < hi <= HEIGHT:
+        raise ValueError(f"invalid rows {rows!r}: need 0 <= first < end <= {HEIGHT}")
+    return lo, hi

@@ -6,12 +6,15 @@ draw one frame, and compares ALE's picture with jaxpong's render of the state re
 """
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import reference_render
 from env import ale as bridge
 from jaxpong import env as jenv
-from jaxpong.state import PADDLE_DEFAULT
+from jaxpong import render as jrender
+from jaxpong.state import PADDLE_DEFAULT, initial_state
 
 SAMPLES = 2400
 BATCH = 400
@@ -132,3 +135,54 @@ def test_grayscale_render_matches_ale_on_placed_states(placed_states):
     ours = _in_batches(jax.jit(jax.vmap(jenv.render_grayscale)), batch, SAMPLES)
     bad = np.flatnonzero((ours != gray).any(axis=(1, 2)))
     assert bad.size == 0, f"{bad.size} of {SAMPLES} frames differ, first at sample {bad[:5]}"
+
+
+@pytest.mark.parametrize("rows", [(34, 194), (0, 21), (15, 40), (190, 210)])
+def test_row_ranges_are_the_rows_of_ales_frame(placed_states, rows):
+    """A crop draws only the rows it keeps, and they are ALE's rows."""
+    batch, rgb, gray = placed_states
+    lo, hi = rows
+    ours = _in_batches(jax.jit(jax.vmap(lambda s: jrender.render_grayscale(s, rows))), batch, SAMPLES)
+    np.testing.assert_array_equal(ours, gray[:, lo:hi])
+    ours = _in_batches(jax.jit(jax.vmap(lambda s: jrender.render(s, rows))), batch, SAMPLES)
+    np.testing.assert_array_equal(ours, rgb[:, lo:hi])
+
+
+def test_pixel_windows_are_ales_pixels(placed_states):
+    """``render.pixels`` on windows anywhere (score rows, walls, the wrap column) gives ALE's pixels."""
+    batch, _, gray = placed_states
+    rng = np.random.default_rng(7)
+    r0 = rng.integers(0, 210 - 9, SAMPLES).astype(np.int32)
+    c0 = rng.integers(0, 160 - 7, SAMPLES).astype(np.int32)
+    c0[::5] = 153  # the last columns, where the ball's second pixel wraps to column 0
+
+    def window(s, r, c):
+        return jrender.pixels(s, jrender.role_palette(s, 3), r + jnp.arange(9)[:, None], c + jnp.arange(7)[None, :])
+
+    ours = np.asarray(jax.jit(jax.vmap(window))(batch, r0, c0))
+    expected = np.stack([gray[i, r0[i] : r0[i] + 9, c0[i] : c0[i] + 7] for i in range(SAMPLES)])
+    np.testing.assert_array_equal(ours, expected)
+
+
+def _random_states(seed, n):
+    """Game states well outside play: any ball position and row (the wrap column included), any
+    paddle place (half in the walls), every score, attract colours, the stale power-on ball."""
+    rng = np.random.default_rng(seed)
+    base = jax.tree_util.tree_map(lambda x: np.broadcast_to(np.asarray(x), (n,)).copy(), initial_state())
+    ints = lambda lo, hi: rng.integers(lo, hi, n).astype(np.int32)
+    return base.replace(
+        ball_x=ints(0, 256), ball_y=np.where(rng.random(n) < 0.05, 0, ints(0, 240)).astype(np.int32),
+        enemy_y=ints(0, 256), player_y=ints(0, 256), pot_reading=ints(0, 256),
+        shown_score_enemy=ints(0, 22), shown_score_player=ints(0, 22), game_on=rng.random(n) < 0.8,
+        colour_offset=ints(0, 256), stale_ball=rng.random(n) < 0.1,
+    )
+
+
+def test_sprite_renderer_equals_the_full_frame_mask_composite_on_random_states():
+    """Against the renderer's first form (every colour role a full-frame mask, ALE-validated), on
+    states ALE cannot be placed into."""
+    batch = _random_states(0, 4000)
+    for ours, channels in [(jrender.render, [0, 1, 2]), (jrender.render_grayscale, 3)]:
+        got = np.asarray(jax.jit(jax.vmap(ours))(batch))
+        expected = np.asarray(jax.jit(jax.vmap(lambda s: reference_render.render_masks(s, channels)))(batch))
+        np.testing.assert_array_equal(got, expected)
