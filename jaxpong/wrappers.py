@@ -12,8 +12,10 @@ with the literature and a policy moves between jaxpong and ALE unchanged:
 - ``FrameStackObservation``: gymnasium's stack (oldest first, padded with the reset frame).
 - ``ActionSubset``: e.g. the paper's 3 actions (no-op, up, down).
 
-Frames that nobody observes are never drawn: wrappers advance the raw game with ``step_state`` and
-draw (in grayscale directly where that is what is observed) only the frames they keep.
+Frames that nobody observes are never drawn: wrappers advance the raw game with ``step_state``.
+``AtariPreprocessing`` draws no frame at all: it keeps the game states of the frames it pools and
+computes the 84x84 observation from them, recomputing only the outputs a sprite touches
+(``jaxpong.pooled``), bit for bit what ``cv2.resize`` makes of gymnasium's pooled frame.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ from flax import struct
 
 from jaxpong import env as raw
 from jaxpong import render
+from jaxpong import pooled as pooled_lib
 from jaxpong.core import Environment, RawPong, select_tree
+from jaxpong.resize import AreaResize, area_resize_table, opaque_inf  # noqa: F401  (re-exported)
 from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE, EnvParams, EnvState, initial_state
 
 # ALE's 18 actions and, for Pong (a paddle game), the minimal action each one behaves as:
@@ -156,96 +160,12 @@ def game_info(game: EnvState) -> dict:
 # --- AtariPreprocessing ---------------------------------------------------------------------------
 
 
-def area_resize_table(n_in: int, n_out: int):
-    """OpenCV's INTER_AREA table for one axis of a non-integer downscale (``computeResizeAreaTab``):
-    for each output index, up to ``k`` (source index, float32 weight) pairs in source order, padded
-    with weight 0. Overlaps under 1e-3 of a pixel are dropped, as OpenCV drops them."""
-    if n_out > n_in:
-        raise ValueError(f"INTER_AREA is reproduced for downscaling only, got {n_in} -> {n_out}")
-    scale = n_in / n_out
-    entries = []
-    for d in range(n_out):
-        fsx1 = d * scale
-        fsx2 = fsx1 + scale
-        cell = min(scale, n_in - fsx1)
-        sx1, sx2 = int(np.ceil(fsx1)), int(np.floor(fsx2))
-        sx2 = min(sx2, n_in - 1)
-        sx1 = min(sx1, sx2)
-        row = []
-        if sx1 - fsx1 > 1e-3:
-            row.append((sx1 - 1, (sx1 - fsx1) / cell))
-        for sx in range(sx1, sx2):
-            row.append((sx, 1.0 / cell))
-        if fsx2 - sx2 > 1e-3:
-            row.append((sx2, min(min(fsx2 - sx2, 1.0), cell) / cell))
-        entries.append(row)
-    k = max(len(row) for row in entries)
-    index = np.zeros((n_out, k), np.int32)
-    weight = np.zeros((n_out, k), np.float32)
-    for d, row in enumerate(entries):
-        for j, (src, w) in enumerate(row):
-            index[d, j], weight[d, j] = src, np.float32(w)
-    return index, weight
-
-
-class AreaResize:
-    """cv2.resize(..., interpolation=INTER_AREA) for a fixed non-integer downscale, bit for bit.
-
-    OpenCV accumulates in float32, in a fixed order: each source row is resized horizontally
-    (products added in source order), then the rows are added with their vertical weights, then
-    rounded half to even. A matrix product would add in another order (and may fuse multiply-adds),
-    which flips ties; so this does the same float32 operations in the same order, with static
-    gathers. Integer scale factors take a different path in OpenCV and are refused.
-    """
-
-    def __init__(self, in_shape: tuple[int, int], out_shape: tuple[int, int]):
-        (h, w), (oh, ow) = in_shape, out_shape
-        if h % oh == 0 and w % ow == 0:
-            raise ValueError(
-                f"resize {in_shape} -> {out_shape} has integer scale factors, for which OpenCV's "
-                f"INTER_AREA takes its fast path; pick a crop or screen size with a non-integer ratio"
-            )
-        self.rows = area_resize_table(h, oh)
-        self.cols = area_resize_table(w, ow)
-
-    def __call__(self, image):
-        """uint8[H, W] or uint8[H, W, C] -> uint8 resized."""
-        img = image.astype(jnp.float32)
-        col_index, col_weight = self.cols
-        row_index, row_weight = self.rows
-        # Horizontal: buf[:, d] = ((S[:, i0] * w0) + S[:, i1] * w1) + ...
-        # Each product must be rounded to float32 before it is added: XLA's CPU backend lets LLVM
-        # contract a multiply feeding an add into one fused multiply-add (rounded once), which flips
-        # ties. ``_rounded`` puts a select between them, which LLVM cannot contract across
-        # (optimization barriers and bitcasts do not survive fusion; this does).
-        buf = None
-        for j in range(col_index.shape[1]):
-            term = jnp.take(img, col_index[:, j], axis=1) * _bcast(col_weight[:, j], img.ndim, axis=1)
-            buf = _rounded(term) if buf is None else buf + _rounded(term)
-        # Vertical: out[d] = ((beta0 * buf[r0]) + beta1 * buf[r1]) + ...
-        out = None
-        for j in range(row_index.shape[1]):
-            term = _bcast(row_weight[:, j], img.ndim, axis=0) * jnp.take(buf, row_index[:, j], axis=0)
-            out = _rounded(term) if out is None else out + _rounded(term)
-        return jnp.clip(jnp.rint(out), 0, 255).astype(jnp.uint8)
-
-
-def _rounded(x):
-    """``x``, materialised as a float32 value (see ``AreaResize.__call__``)."""
-    return jnp.where(jnp.isnan(x), jnp.float32(0), x)
-
-
-def _bcast(v, ndim, axis):
-    shape = [1] * ndim
-    shape[axis] = v.shape[0]
-    return jnp.asarray(v).reshape(shape)
-
-
 @struct.dataclass
 class PreprocessingState:
     inner: object
-    pooled: jax.Array  # gymnasium's obs_buffer[0]: the last observed frame, max-pooled in place
-    previous: jax.Array  # gymnasium's obs_buffer[1]: the second-to-last frame of the last step
+    pooled: pooled_lib.PooledFrames  # gymnasium's obs_buffer[0], as the frames max-pooled into it
+    previous: EnvState  # gymnasium's obs_buffer[1]: the frame grabbed second-to-last
+    previous_valid: jax.Array  # False while obs_buffer[1] is still the zeros of a reset
 
 
 class AtariPreprocessing(Environment):
@@ -290,6 +210,7 @@ class AtariPreprocessing(Environment):
         top, bottom, left, right = self.crop
         width, height = self.screen_size  # cv2 order: (width, height)
         self._resize = AreaResize((bottom - top, right - left), (height, width))
+        self._sparse = pooled_lib.SparseObservation(self.crop, (height, width)) if grayscale_obs else None
         self.num_actions = env.num_actions
         self.action_names = env.action_names
         self.observation_shape = (height, width) + (() if grayscale_obs else (3,))
@@ -307,14 +228,16 @@ class AtariPreprocessing(Environment):
     def game_state(self, state: PreprocessingState) -> EnvState:
         return self.env.game_state(state.inner)
 
-    def _frame(self, inner_state):
-        if self.grayscale_obs:
-            return render.render_grayscale(self.env.game_state(inner_state))
-        return render.render(self.env.game_state(inner_state))
+    def pooled_frame(self, state: PreprocessingState):
+        """gymnasium's ``obs_buffer[0]`` after the step, cropped: the frame the observation resizes."""
+        return pooled_lib.pooled_frame(state.pooled, self.crop, self.grayscale_obs)
 
-    def _observation(self, pooled):
-        top, bottom, left, right = self.crop
-        obs = self._resize(pooled[top:bottom, left:right])
+    def _observation(self, state: PreprocessingState):
+        limit = opaque_inf(self.env.game_state(state.inner).episode_frame)  # frame numbers are >= 0
+        if self._sparse is not None:
+            obs = self._sparse(state.pooled, limit)
+        else:
+            obs = self._resize(self.pooled_frame(state), limit)
         return obs.astype(jnp.float32) / 255.0 if self.scale_obs else obs
 
     def check_params(self, params):
@@ -339,9 +262,11 @@ class AtariPreprocessing(Environment):
             return select_tree(i < noops, stepped, inner), key
 
         inner, _ = jax.lax.fori_loop(0, self.noop_max, noop, (inner, key))
-        frame = self._frame(inner)
-        state = PreprocessingState(inner=inner, pooled=frame, previous=jnp.zeros_like(frame))
-        return self._observation(frame), state
+        game = self.env.game_state(inner)
+        state = PreprocessingState(
+            inner=inner, pooled=pooled_lib.single(game), previous=game, previous_valid=jnp.bool_(False)
+        )
+        return self._observation(state), state
 
     def transition(self, key, state: PreprocessingState, action, params):
         keys = jax.random.split(key, self.frame_skip)
@@ -356,26 +281,28 @@ class AtariPreprocessing(Environment):
             ends = ~done & (terminated | truncated)
             return (inner, reward, done | ends, agg), (~done & ~ends, terminated, truncated)
 
-        # The frames gymnasium does not keep are emulated in a scan without drawing; only the last
-        # two are drawn (in grayscale), and only into the buffer gymnasium grabs them into. It
-        # breaks out of the loop before grabbing the frame that ended the episode.
+        # The frames gymnasium does not keep are emulated in a scan. The last two are grabbed (as
+        # game states, not pixels) into the buffers gymnasium grabs them into; it breaks out of the
+        # loop before grabbing the frame that ended the episode.
         carry = (state.inner, jnp.float32(0), jnp.bool_(False), _frame_info_zero())
         if self.frame_skip > 2:
             carry, _ = jax.lax.scan(advance, carry, keys[: self.frame_skip - 2])
-        previous, pooled = state.previous, state.pooled
+        pooled, previous, previous_valid = state.pooled, state.previous, state.previous_valid
+        grab_previous = jnp.bool_(False)
         if self.frame_skip >= 2:
-            carry, (grab, _, _) = advance(carry, keys[self.frame_skip - 2])
-            previous = jnp.where(grab, self._frame(carry[0]), previous)
+            carry, (grab_previous, _, _) = advance(carry, keys[self.frame_skip - 2])
+            previous = select_tree(grab_previous, self.env.game_state(carry[0]), previous)
+            previous_valid = previous_valid | grab_previous
         carry, (grab, term, trunc) = advance(carry, keys[self.frame_skip - 1])
-        pooled = jnp.where(grab, self._frame(carry[0]), pooled)
+        pooled = select_tree(grab, pooled_lib.single(self.env.game_state(carry[0])), pooled)
         inner, reward, _, agg = carry
-        if self.frame_skip > 1:
-            pooled = jnp.maximum(pooled, previous)  # in place, as gymnasium's np.maximum(out=buf[0])
+        if self.frame_skip > 1:  # in place, as gymnasium's np.maximum(out=buf[0])
+            pooled = pooled_lib.union(pooled, previous, grab_previous)
         # Once the episode ends the inner state is frozen, so the last frame's flags are the step's.
         terminated, truncated = term, trunc
         info = game_info(self.env.game_state(inner)) | agg | {"raw_reward": reward}
-        new_state = PreprocessingState(inner=inner, pooled=pooled, previous=previous)
-        return self._observation(pooled), new_state, reward, terminated, truncated, info
+        new_state = PreprocessingState(inner=inner, pooled=pooled, previous=previous, previous_valid=previous_valid)
+        return self._observation(new_state), new_state, reward, terminated, truncated, info
 
 
 def _check_crop(crop):

@@ -143,13 +143,14 @@ def test_atari_preprocessing_equals_gymnasium_whole_episode(preprocessing, seed)
 def test_area_resize_is_cv2_inter_area_bit_for_bit():
     rng = np.random.default_rng(0)
     for (h, w), (oh, ow) in [((210, 160), (84, 84)), ((160, 160), (84, 84)), ((210, 160), (64, 48))]:
-        resize = jax.jit(jax.vmap(W.AreaResize((h, w), (oh, ow))))
+        # The FMA guard's limit is a run-time argument here, as the wrappers make it.
+        resize = jax.jit(jax.vmap(W.AreaResize((h, w), (oh, ow)), in_axes=(0, None)))
         # Pong-like images (few grey levels, sharp edges) and uniform noise.
         levels = np.array([0, 74, 87, 107, 121, 147, 148, 179, 236], np.uint8)
         images = np.concatenate(
             [levels[rng.integers(0, 9, (64, h, w))], rng.integers(0, 256, (64, h, w), dtype=np.uint8)]
         )
-        ours = np.asarray(resize(images))
+        ours = np.asarray(resize(images, jnp.float32(np.inf)))
         theirs = np.stack([cv2.resize(im, (ow, oh), interpolation=cv2.INTER_AREA) for im in images])
         np.testing.assert_array_equal(ours, theirs)
 
@@ -160,10 +161,11 @@ def test_cropped_observation_is_cv2_of_the_cropped_pooled_frame():
     params = W.AtariParams(repeat_action_probability=0.0)
     obs, state = jax.jit(env.reset_with_noops)(jax.random.PRNGKey(0), params, 5)
     transition = jax.jit(env.transition)
-    top, bottom, left, right = crop
+    pooled_frame = jax.jit(env.pooled_frame)
     for t, a in enumerate(_random_actions(3, 300)):
         obs, state, *_ = transition(jax.random.PRNGKey(t), state, int(a), params)
-        pooled = np.asarray(state.pooled)[top:bottom, left:right]
+        pooled = np.asarray(pooled_frame(state))
+        assert pooled.shape == (crop[1] - crop[0], crop[3] - crop[2])
         expected = cv2.resize(pooled, (84, 84), interpolation=cv2.INTER_AREA)
         np.testing.assert_array_equal(np.asarray(obs), expected)
 

@@ -1,0 +1,174 @@
+"""gymnasium's max-pooled frame, held as the game states it is made of, and its INTER_AREA
+observation computed from them without drawing the frame.
+
+``AtariPreprocessing`` keeps two buffers: buffer 1 gets the second-to-last frame of a step, buffer
+0 the last one, and buffer 0 is then max-pooled with buffer 1 in place. When an episode ends inside
+a frame skip, the loop breaks before the grabs, so buffer 0 can hold the maximum of three frames:
+the last step's two and this step's second-to-last. jaxpong holds buffer 0 as up to three game
+states (``PooledFrames``), and a pixel of it is the maximum of those frames' pixels, so any window
+of it can be drawn on demand (``render.pixels``).
+
+The observation is mostly background. Every pixel that is not a sprite is the background colour of
+every pooled frame, so the pooled pixel there is the largest of those colours; an output pixel whose
+source window holds only such pixels is the resize of a uniform image of that level, which is the
+level itself at 160x160 or 210x160 -> 84x84 (checked at construction, else a table of the 256
+uniform outputs is used). ``SparseObservation`` starts from that fill and recomputes, with the same
+float32 operations in the same order as the full resize, every output that reads a pixel that can
+be anything else: fixed rectangles (score, walls, the HMOVE blank, the power-on ball, the two
+paddle columns) and, per pooled frame, a small window at each of the ball's two columns.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxpong import render
+from jaxpong.resize import AxisWindows, check_scale, resize_window, uniform_outputs
+from jaxpong.state import EnvState
+
+SLOTS = 3  # buffer 0 holds at most three frames (see the module docstring)
+
+
+@struct.dataclass
+class PooledFrames:
+    states: EnvState  # each field with a leading axis of SLOTS
+    valid: jax.Array  # bool[SLOTS]; the valid slots are a prefix
+
+
+def single(state: EnvState) -> PooledFrames:
+    """Buffer 0 after a grab: one frame."""
+    states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (SLOTS,) + jnp.shape(x)), state)
+    return PooledFrames(states=states, valid=jnp.arange(SLOTS) == 0)
+
+
+def union(pooled: PooledFrames, frame: EnvState, add) -> PooledFrames:
+    """Buffer 0 max-pooled with buffer 1 (``frame``), where buffer 1 was grabbed this step (``add``).
+
+    When buffer 1 was not grabbed this step it is already one of buffer 0's frames (or the zero
+    buffer of a reset), and the maximum changes nothing.
+    """
+    slot = jnp.minimum(pooled.valid.sum(), SLOTS - 1)
+    put = add & (jnp.arange(SLOTS) == slot)
+    states = jax.tree_util.tree_map(
+        lambda s, f: jnp.where(put.reshape((SLOTS,) + (1,) * (s.ndim - 1)), f, s), pooled.states, frame
+    )
+    return PooledFrames(states=states, valid=pooled.valid | put)
+
+
+def _slot_colours(pooled: PooledFrames, channels):
+    return jax.vmap(lambda s: render.role_palette(s, channels))(pooled.states)
+
+
+def pooled_pixels(pooled: PooledFrames, r, c, grayscale: bool = True, digits: bool = True):
+    """Buffer 0's pixels at absolute rows ``r`` (h, 1) and columns ``c`` (1, w): the maximum over its
+    frames (uint8[h, w], or uint8[h, w, 3] in RGB)."""
+    if grayscale:
+        colours = _slot_colours(pooled, 3)
+        each = jax.vmap(lambda s, col: render.pixels(s, col, r, c, digits))(pooled.states, colours)
+    else:
+        colours = jax.vmap(render.packed_rgb)(_slot_colours(pooled, [0, 1, 2]))
+        each = render.unpack_rgb(jax.vmap(lambda s, col: render.pixels(s, col, r, c, digits))(pooled.states, colours))
+    valid = pooled.valid.reshape((SLOTS,) + (1,) * (each.ndim - 1))
+    return jnp.where(valid, each, jnp.uint8(0)).max(axis=0)
+
+
+def pooled_frame(pooled: PooledFrames, crop, grayscale: bool = True):
+    """Buffer 0 itself, the crop's rows and columns: what gymnasium resizes."""
+    top, bottom, left, right = crop
+    draw = render.render_grayscale if grayscale else render.render
+    each = jax.vmap(lambda s: draw(s, (top, bottom))[:, left:right])(pooled.states)
+    valid = pooled.valid.reshape((SLOTS,) + (1,) * (each.ndim - 1))
+    return jnp.where(valid, each, jnp.uint8(0)).max(axis=0)
+
+
+# Absolute (first row, last row, first col, last col) of every fixed place that can differ from the
+# background: the HMOVE blank, the score digits, the walls, the power-on ball, the paddle columns.
+_FIXED = (
+    (0, 0, 0, 7),
+    (render.SCORE_ROWS[0], render.SCORE_ROWS[1], render.DIGIT_COLS[0], render.DIGIT_COLS[-1] + 11),
+    render.TOP_WALL + (0, render.WIDTH - 1),
+    render.BOTTOM_WALL + (0, render.WIDTH - 1),
+    render.STALE_BALL[0] + render.STALE_BALL[1],
+    render.PLAYFIELD + render.ENEMY_COLS,
+    render.PLAYFIELD + render.PLAYER_COLS,
+)
+_BALL_ROWS = 5  # the ball spans rows ball_y-15 .. ball_y-11 at most (render.ball_rows)
+
+
+def _merge(rects):
+    """Merge output rectangles with the same columns whose rows overlap or touch."""
+    out = []
+    for r0, r1, c0, c1 in sorted(rects, key=lambda t: (t[2], t[3], t[0])):
+        if out and out[-1][2:] == (c0, c1) and r0 <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], r1), c0, c1)
+        else:
+            out.append((r0, r1, c0, c1))
+    return out
+
+
+class SparseObservation:
+    """The grayscale observation ``cv2.resize(buffer0[crop], (ow, oh), INTER_AREA)`` computed from
+    the pooled frames' states, recomputing only the outputs a sprite can touch (module docstring)."""
+
+    def __init__(self, crop, out_shape):
+        self.crop = top, bottom, left, right = crop
+        h, w = bottom - top, right - left
+        check_scale((h, w), out_shape)
+        self.out_shape = oh, ow = out_shape
+        self.rows, self.cols = AxisWindows(h, oh), AxisWindows(w, ow)
+        uniform = uniform_outputs(self.rows, self.cols)
+        levels_are_uniform = (uniform == np.arange(256, dtype=np.uint8)[:, None, None]).all()
+        self.uniform = None if levels_are_uniform else uniform
+
+        rects = []
+        for r0, r1, c0, c1 in _FIXED:
+            r0, r1 = max(r0, top) - top, min(r1, bottom - 1) - top
+            c0, c1 = max(c0, left) - left, min(c1, right - 1) - left
+            if r0 <= r1 and c0 <= c1:
+                rects.append(self.rows.outputs_of(r0, r1 + 1) + self.cols.outputs_of(c0, c1 + 1))
+        self.fixed = [(self.rows.static(r0, r1), self.cols.static(c0, c1), (r0, c0)) for r0, r1, c0, c1 in _merge(rects)]
+
+        self.ball_h = min(self.rows.span(min(_BALL_ROWS, h)), oh)
+        self.ball_w = min(self.cols.span(1), ow)
+        self.ball_rows = self.rows.window(self.ball_h)
+        self.ball_cols = self.cols.window(self.ball_w)
+
+    def __call__(self, pooled: PooledFrames, limit):
+        top, bottom, left, right = self.crop
+        h, w = bottom - top, right - left
+        oh, ow = self.out_shape
+        background = jnp.where(pooled.valid, _slot_colours(pooled, 3)[:, render.BG], jnp.uint8(0)).max()
+        if self.uniform is None:
+            out = jnp.full(self.out_shape, background, jnp.uint8)
+        else:
+            out = jnp.asarray(self.uniform)[background]
+
+        for (rs0, rlen, rrel, rw), (cs0, clen, crel, cw), (d0, e0) in self.fixed:
+            r = jnp.arange(top + rs0, top + rs0 + rlen, dtype=jnp.int32)[:, None]
+            c = jnp.arange(left + cs0, left + cs0 + clen, dtype=jnp.int32)[None, :]
+            src = pooled_pixels(pooled, r, c, digits=top + rs0 <= render.SCORE_ROWS[1]).astype(jnp.float32)
+            part = resize_window(src, jnp.asarray(rrel), jnp.asarray(rw), jnp.asarray(crel), jnp.asarray(cw), limit)
+            out = out.at[d0 : d0 + part.shape[0], e0 : e0 + part.shape[1]].set(part)
+
+        row_s0, row_len, row_rel, row_w = (jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in self.ball_rows)
+        col_s0, col_len, col_rel, col_w = (jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in self.ball_cols)
+        first_row, first_col = jnp.asarray(self.rows.first), jnp.asarray(self.cols.first)
+        digits = top <= render.SCORE_ROWS[1]
+        ball_cols, _, _, _ = jax.vmap(render.ball_rows)(pooled.states)  # (SLOTS, 2)
+        for k in range(SLOTS):
+            a = jnp.clip(pooled.states.ball_y[k] - 15 - top, 0, h - 1)
+            d0 = jnp.clip(first_row[a], 0, oh - self.ball_h)
+            s0 = row_s0[d0]
+            r = top + s0 + jnp.arange(row_len, dtype=jnp.int32)[:, None]
+            for j in range(2):
+                x = jnp.clip(ball_cols[k, j] - left, 0, w - 1)
+                e0 = jnp.clip(first_col[x], 0, ow - self.ball_w)
+                t0 = col_s0[e0]
+                c = left + t0 + jnp.arange(col_len, dtype=jnp.int32)[None, :]
+                src = pooled_pixels(pooled, r, c, digits=digits).astype(jnp.float32)
+                part = resize_window(src, row_rel[d0], row_w[d0], col_rel[e0], col_w[e0], limit)
+                out = jax.lax.dynamic_update_slice(out, part, (d0, e0))
+        return out
