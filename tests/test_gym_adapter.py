@@ -1,5 +1,6 @@
-"""The gymnasium adapter (env/gym.py): gymnasium's API contract, frames equal to live ALE through
-gymnasium, reproducible seeding, and the vector env's SAME_STEP auto-reset and episode statistics.
+"""The gymnasium adapter (env/gym.py) against live ale-py: gymnasium's API contract, seeding as ale-py
+seeds, the ``ale`` surface that client wrappers call, ALE's info keys, and the vector env against
+gymnasium's own SyncVectorEnv. Every expected value comes from ALE or from gymnasium's own classes.
 
 Compiling dominates the run time, so envs are shared through module fixtures and few are built.
 """
@@ -13,13 +14,15 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+import env.gym as jgym
 import jaxpong
-from env import gym as jgym
 
 gym.register_envs(ale_py)
+gym.register_envs(jgym)
 
 IDS = ["jaxpong/Pong-v5", "jaxpong/PongNoFrameskip-v4", "jaxpong/PongDQN-v0"]
-CAP = 200  # frames per episode in the vector test, so that episodes end within ~50 steps
+SEEDS = [20240917, 2**31 + 7]  # seeds nothing else in the project uses
+CAP = 200  # frames per episode where a test wants episodes to end soon
 
 
 @pytest.fixture(scope="module")
@@ -31,10 +34,27 @@ def pong():
 
 
 @pytest.fixture(scope="module")
+def noskip():
+    """PongNoFrameskip-v4 with a short cap, and ale-py's, for frame-level comparisons."""
+    ours = gym.make("jaxpong/PongNoFrameskip-v4", max_num_frames_per_episode=CAP)
+    theirs = gym.make("PongNoFrameskip-v4", max_num_frames_per_episode=CAP)
+    yield ours, theirs
+    ours.close()
+    theirs.close()
+
+
+@pytest.fixture(scope="module")
 def dqn():
     env = gym.make("jaxpong/PongDQN-v0")
     yield env
     env.close()
+
+
+def _ale_info(info):
+    return {k: info[k] for k in ("lives", "episode_frame_number", "frame_number", "seeds") if k in info}
+
+
+# --- gymnasium's contract --------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("gym_id", IDS)
@@ -48,10 +68,11 @@ def test_check_env_passes_without_warnings(gym_id):
     env.close()
 
 
-def test_spaces_and_action_meanings(pong, dqn):
-    assert pong.observation_space == gym.spaces.Box(0, 255, (210, 160, 3), np.uint8)
-    assert pong.action_space == gym.spaces.Discrete(6)
-    assert pong.unwrapped.get_action_meanings() == ["NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE"]
+def test_spaces_and_action_meanings(pong, noskip, dqn):
+    ale = gym.make("ALE/Pong-v5").unwrapped
+    assert pong.observation_space == ale.observation_space and pong.action_space == ale.action_space
+    assert pong.unwrapped.get_action_meanings() == ale.get_action_meanings()
+    assert (pong.unwrapped._frameskip, noskip[0].unwrapped._frameskip) == (4, noskip[1].unwrapped._frameskip)
     assert dqn.observation_space == gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)
     assert dqn.action_space == gym.spaces.Discrete(3)
 
@@ -63,64 +84,59 @@ def test_steps_equal_jaxpong_stepped_directly(pong):
     obs, _ = pong.reset(seed=0)
     np.testing.assert_array_equal(obs, np.asarray(expected))
     for action in np.random.default_rng(1).integers(0, 6, 100):
-        expected, state, reward, terminated, truncated, _ = env.step(key, state, int(action), params)
-        obs, r, term, trunc, _ = pong.step(action)
+        expected, state, reward, terminated, truncated, info = env.step(key, state, int(action), params)
+        obs, r, term, trunc, got = pong.step(action)
         np.testing.assert_array_equal(obs, np.asarray(expected))
         assert (r, term, trunc) == (float(reward), bool(terminated), bool(truncated))
+        assert got["score_player"] == info["score_player"] and got["raw_reward"] == info["raw_reward"]
 
 
-def test_frames_equal_ale_through_gymnasium(pong):
-    """Code written for ALE/Pong-v5 through gymnasium sees exactly the same frames."""
-    ale = gym.make("ALE/Pong-v5", repeat_action_probability=0.0)
-    a_obs, a_info = ale.reset(seed=0)
-    obs, info = pong.reset(seed=0)
-    np.testing.assert_array_equal(obs, a_obs)
-    assert info["lives"] == a_info["lives"] and info["episode_frame_number"] == a_info["episode_frame_number"]
-    total = 0.0
-    for t, action in enumerate(np.random.default_rng(0).integers(0, 6, 400)):
-        a_obs, a_r, a_term, a_trunc, a_info = ale.step(action)
-        obs, r, term, trunc, info = pong.step(action)
-        assert np.array_equal(obs, a_obs), f"frame of step {t} differs from ALE"
-        assert (r, term, trunc) == (a_r, a_term, a_trunc), t
-        assert info["episode_frame_number"] == a_info["episode_frame_number"], t
-        total += abs(a_r)
-    assert total >= 1  # points were scored: the comparison covered more than the serve
-    ale.close()
-
-
-def test_render_is_the_raw_frame():
+def test_render_is_the_screen():
     env = gym.make("jaxpong/Pong-v5", render_mode="rgb_array")
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step(2)
     frame = env.render()
-    assert frame.shape == (210, 160, 3) and frame.dtype == np.uint8
+    assert frame.shape == (210, 160, 3) and frame.dtype == np.uint8 and frame.flags.writeable
     np.testing.assert_array_equal(frame, obs)
     with pytest.raises(ValueError, match="render_mode 'ansi'"):
         jgym.JaxPongEnv("Pong-v5", render_mode="ansi")
 
 
-def _trajectory(env, seed, steps=15):
-    obs, info = env.reset(seed=seed)
-    out = [(obs, info["episode_frame_number"])]
-    for action in np.random.default_rng(7).integers(0, env.action_space.n, steps):
-        obs, reward, *_, info = env.step(action)
-        out.append((obs, info["episode_frame_number"], reward))
-    return out
+# --- seeding as ale-py seeds -----------------------------------------------------------------------
 
 
-def _same(a, b):
-    return len(a) == len(b) and all(
-        np.array_equal(x[0], y[0]) and x[1:] == y[1:] for x, y in zip(a, b, strict=True)
-    )
+@pytest.mark.parametrize("seed", SEEDS)
+def test_np_random_and_game_seeds_as_ale(pong, seed):
+    """A wrapper drawing from env.unwrapped.np_random (NoopResetEnv, AtariPreprocessing) draws the
+    numbers it draws on ale-py, after a seeded reset and across the unseeded resets that follow."""
+    ale = gym.make("ALE/Pong-v5", repeat_action_probability=0.0)
+    for reset_seed in (seed, None, None):
+        _, theirs = ale.reset(seed=reset_seed)
+        _, ours = pong.reset(seed=reset_seed)
+        assert ours == theirs  # lives, frame numbers and, after a seeded reset, ale-py's seeds
+        assert pong.unwrapped.np_random_seed == ale.unwrapped.np_random_seed
+        assert pong.unwrapped.np_random.integers(1, 31, 20).tolist() == ale.unwrapped.np_random.integers(1, 31, 20).tolist()
+        assert pong.unwrapped.np_random.random() == ale.unwrapped.np_random.random()
+    ale.close()
 
 
 def test_seeding_is_reproducible_and_seeds_matter(dqn):
-    runs = {seed: _trajectory(dqn, seed) for seed in range(4)}
-    assert _same(_trajectory(dqn, 2), runs[2])
-    # No-op starts (1..30 frames) differ between seeds: in frames played and, once the ball is served,
-    # in what is seen.
+    def trajectory(seed, steps=15):
+        obs, info = dqn.reset(seed=seed)
+        out = [(obs, info["episode_frame_number"])]
+        for action in np.random.default_rng(7).integers(0, 3, steps):
+            obs, reward, *_, info = dqn.step(action)
+            out.append((obs, info["episode_frame_number"], reward))
+        return out
+
+    def same(a, b):
+        return all(np.array_equal(x[0], y[0]) and x[1:] == y[1:] for x, y in zip(a, b, strict=True))
+
+    runs = {seed: trajectory(seed) for seed in range(4)}
+    assert same(trajectory(2), runs[2])
+    # PongDQN-v0's own no-op starts (1..30 frames) come from the game seed: they differ between seeds.
     assert len({run[0][1] for run in runs.values()}) > 1
-    assert any(not _same(runs[a], runs[b]) for a in runs for b in runs if a < b)
+    assert any(not same(runs[a], runs[b]) for a in runs for b in runs if a < b)
 
 
 def test_sticky_actions_follow_the_seed():
@@ -135,15 +151,145 @@ def test_sticky_actions_follow_the_seed():
     assert 0 < sticky(3).sum() < 80
 
 
+# --- frames, infos and the ale surface against live ALE ----------------------------------------------
+
+
+def test_pong_v5_equals_ale_over_several_episodes(pong):
+    """jaxpong/Pong-v5 and ALE/Pong-v5 (no sticky actions), seeded alike: the same observations,
+    rewards, flags and ALE infos at every step of whole games (random play loses 0-21)."""
+    ale = gym.make("ALE/Pong-v5", repeat_action_probability=0.0)
+    ours = pong
+    rng = np.random.default_rng(SEEDS[0])
+    episodes, points = 0, 0.0
+    a_obs, a_info = ale.reset(seed=SEEDS[0])
+    obs, info = ours.reset(seed=SEEDS[0])
+    while episodes < 2:
+        np.testing.assert_array_equal(obs, a_obs)
+        assert _ale_info(info) == a_info
+        action = rng.integers(0, 6)
+        a_obs, a_r, a_term, a_trunc, a_info = ale.step(action)
+        obs, r, term, trunc, info = ours.step(action)
+        assert (r, term, trunc) == (a_r, a_term, a_trunc) and type(r) is type(a_r) is float
+        points += abs(a_r)
+        if a_term or a_trunc:
+            np.testing.assert_array_equal(obs, a_obs)
+            assert _ale_info(info) == a_info
+            episodes += 1
+            a_obs, a_info = ale.reset()
+            obs, info = ours.reset()
+    assert points >= 42  # two games played to 21
+    ale.close()
+
+
+def _ale_surface(env):
+    ale = env.unwrapped.ale
+    gray, rgb = np.zeros((210, 160), np.uint8), np.zeros((210, 160, 3), np.uint8)
+    assert ale.getScreenGrayscale(gray) is None and ale.getScreenRGB(rgb) is None
+    return (ale.lives(), ale.getEpisodeFrameNumber(), ale.getFrameNumber(), ale.game_over(),
+            ale.game_over(with_truncation=False), ale.game_truncated(), ale.getScreenDims(),
+            ale.getScreenRGB(), ale.getScreenGrayscale(), rgb, gray)
+
+
+def _assert_same_surface(ours, theirs, where):
+    for k, (a, b) in enumerate(zip(_ale_surface(ours), _ale_surface(theirs), strict=True)):
+        assert type(a) is type(b), (where, k)
+        assert np.array_equal(a, b), (where, k)
+
+
+def test_ale_surface_equals_ale_across_resets(noskip):
+    """lives, frame numbers (ALE counts frames across unseeded resets, from 0 at a seeded one),
+    game_over / game_truncated, screens with and without ALE's out buffers: as ale-py's, step by step
+    over episodes that end by the cap, and after frames past the end (which ALE does not emulate)."""
+    ours, theirs = noskip
+    rng = np.random.default_rng(SEEDS[1])
+    for seed in (SEEDS[1], None, SEEDS[0], None):
+        ours.reset(seed=seed)
+        theirs.reset(seed=seed)
+        _assert_same_surface(ours, theirs, ("reset", seed))
+        for t in range(CAP + 3):  # 3 steps past the cap
+            action = rng.integers(0, 6)
+            a = theirs.step(action)
+            b = ours.step(action)
+            assert b[1:4] == a[1:4] and _ale_info(b[4]) == a[4], (seed, t)
+            if t % 37 == 0 or t >= CAP - 1:
+                _assert_same_surface(ours, theirs, (seed, t))
+
+
+def test_clone_and_restore_state_as_ale(noskip):
+    """cloneState/restoreState restore the game and its frame numbers; like ALE's, the screen stays
+    the last emulated frame's until the next one; stepping on gives what ALE gives."""
+    ours, theirs = noskip
+    ours.reset(seed=SEEDS[0])
+    theirs.reset(seed=SEEDS[0])
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        action = rng.integers(0, 6)
+        ours.step(action)
+        theirs.step(action)
+    states = ours.unwrapped.clone_state(), theirs.unwrapped.clone_state()
+    assert states[0].getFrameNumber() == states[1].getFrameNumber() == 60
+    later = rng.integers(0, 6, 40)
+    for action in later:
+        ours.step(action)
+        theirs.step(action)
+    ours.unwrapped.restore_state(states[0])
+    theirs.unwrapped.restore_state(states[1])
+    _assert_same_surface(ours, theirs, "restored")
+    for t, action in enumerate(later):
+        a, b = theirs.step(action), ours.step(action)
+        np.testing.assert_array_equal(b[0], a[0])
+        assert b[1:4] == a[1:4] and _ale_info(b[4]) == a[4], t
+    with pytest.raises(ValueError, match="invalid state"):
+        ours.unwrapped.ale.restoreState(states[1])
+
+
+def test_act_is_one_ale_frame(noskip):
+    """ale.act(a) emulates one frame of ALE action a (of the full set: Action.UP does nothing in
+    Pong, Action.RIGHT moves the paddle up) and returns its reward, as ale-py's."""
+    ours, theirs = noskip
+    ours.reset(seed=1)
+    theirs.reset(seed=1)
+    rng = np.random.default_rng(2)
+    rewards = []
+    for _ in range(CAP + 2):
+        action = ale_py.Action(int(rng.integers(0, 18)))
+        a, b = theirs.unwrapped.ale.act(action), ours.unwrapped.ale.act(action)
+        assert type(b) is type(a) is int and a == b
+        rewards.append(a)
+    _assert_same_surface(ours, theirs, "act")
+    a, b = theirs.step(3), ours.step(3)
+    assert b[1:4] == a[1:4] and _ale_info(b[4]) == a[4]
+
+
+def test_unsupported_and_invalid_ale_calls_are_clear(noskip, dqn):
+    ale = noskip[0].unwrapped.ale
+    noskip[0].reset(seed=0)
+    for name in ("setRAM", "getRAM", "loadROM"):
+        with pytest.raises(AttributeError, match=f"ALEInterface.{name} is not available on jaxpong"):
+            getattr(ale, name)
+    assert not hasattr(ale, "getAudio")
+    with pytest.raises(ValueError, match=r"invalid screen buffer uint8\[210, 160\]: expected .*uint8\[210, 160, 3\]"):
+        ale.getScreenRGB(np.zeros((210, 160), np.uint8))
+    with pytest.raises(ValueError, match=r"invalid screen buffer int32\[210, 160\]"):
+        ale.getScreenGrayscale(np.zeros((210, 160), np.int32))
+    with pytest.raises(ValueError, match="invalid ALE action 18"):
+        ale.act(18)
+    with pytest.raises(ValueError, match="invalid paddle_strength 0.5"):
+        ale.act(0, 0.5)
+    with pytest.raises(AttributeError, match="ALEInterface.act is not available on jaxpong/PongDQN-v0"):
+        dqn.unwrapped.ale.act(0)
+
+
 def test_invalid_actions_raise(pong):
     pong.reset(seed=0)
     for bad in (6, -1):
-        with pytest.raises(ValueError, match=f"invalid action {bad}"):
+        with pytest.raises(ValueError, match=f"invalid action {bad}: allowed actions are 0..5 .*5 LEFTFIRE"):
             pong.step(bad)
-    with pytest.raises(ValueError, match="invalid action"):
+    with pytest.raises(ValueError, match="invalid action 1.5"):
         pong.step(1.5)
     with pytest.raises(ValueError, match="single integer"):
         pong.step(np.array([1, 2]))
+    assert pong.step(np.int64(2))[1] == 0.0 and pong.step(np.array(3))[1] == 0.0
 
 
 def test_bad_id_or_keyword_is_a_clear_error():
@@ -167,103 +313,127 @@ def test_registration_is_idempotent_and_module_syntax_works():
     assert env.unwrapped.env_id == "PongNoFrameskip-v4"
 
 
-# --- vector env ------------------------------------------------------------------------------------
+# --- the vector env --------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def vec():
-    envs = gym.make_vec("jaxpong/PongDQN-v0", num_envs=3, max_num_frames_per_episode=CAP)
-    yield envs
-    envs.close()
+def _assert_same(a, b, where=""):
+    """Deep equality of gymnasium outputs: same keys, dtypes, shapes and values; object arrays
+    element by element (final_obs entries, seeds tuples)."""
+    if isinstance(a, tuple):
+        assert isinstance(b, tuple) and len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b)):
+            _assert_same(x, y, f"{where}[{k}]")
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), (where, sorted(a.keys() ^ b.keys()))
+        for k in a:
+            _assert_same(a[k], b[k], f"{where}/{k}")
+    elif isinstance(a, np.ndarray) and a.dtype == object:
+        assert b.dtype == object and a.shape == b.shape, where
+        for x, y in zip(a, b, strict=True):
+            assert (x is None) == (y is None), where
+            if x is not None:
+                _assert_same(x, y, where)
+    else:
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.dtype == b.dtype and a.shape == b.shape, (where, a.dtype, b.dtype, a.shape, b.shape)
+        np.testing.assert_array_equal(a, b, err_msg=where)
 
 
-def _run_until_each_done(envs, seed, steps=70):
-    obs0, _ = envs.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    records = []
-    for _ in range(steps):
-        step = envs.step(rng.integers(0, 3, envs.num_envs))
-        records.append(step)
-    return obs0, records
+def _play(envs, seed, steps, num_actions, reset_options=None):
+    out = [envs.reset(seed=seed)]
+    rng = np.random.default_rng(5)
+    for t in range(steps):
+        out.append(envs.step(rng.integers(0, num_actions, envs.num_envs)))
+        if t == steps // 2 and reset_options is not None:
+            out.append(envs.reset(seed=[None, seed + 100, None], options=dict(reset_options)))
+    return out
 
 
-def test_vector_spaces(vec):
-    assert isinstance(vec, jgym.JaxPongVectorEnv)
-    assert vec.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
-    assert vec.single_observation_space == gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)
-    assert vec.observation_space.shape == (3, 4, 84, 84)
-    assert vec.action_space == gym.spaces.MultiDiscrete([3, 3, 3])
-    _, info = vec.reset(seed=0)
-    assert info["episode_frame_number"].shape == (3,) and info["_episode_frame_number"].all()
-    assert (1 <= info["episode_frame_number"]).all() and (info["episode_frame_number"] <= 30).all()  # no-ops
+@pytest.mark.parametrize("env_id,kwargs,steps", [
+    ("PongDQN-v0", {"max_num_frames_per_episode": CAP}, 110),  # own no-op starts from the game seed
+    ("Pong-v5", {"max_num_frames_per_episode": CAP}, 110),  # sticky actions p = 0.25
+])
+def test_vector_env_is_sync_vector_env_of_single_envs(env_id, kwargs, steps):
+    """make_vec(n) gives exactly what gymnasium's SyncVectorEnv (SAME_STEP) over n JaxPongEnv gives:
+    observations, rewards, flags and every info key, mask, dtype, final_obs and final_info, through
+    auto-resets at different steps, a seed list and a reset_mask."""
+    n = 3
+    ours = gym.make_vec(f"jaxpong/{env_id}", num_envs=n, **kwargs)
+    assert isinstance(ours, jgym.JaxPongVectorEnv)
+    assert ours.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+    theirs = gym.vector.SyncVectorEnv([lambda: jgym.JaxPongEnv(env_id, **kwargs)] * n,
+                                      autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    assert ours.observation_space == theirs.observation_space and ours.action_space == theirs.action_space
+    mask = {"reset_mask": np.array([True, True, False])}
+    a = _play(ours, 11, steps, ours.single_action_space.n, mask)
+    b = _play(theirs, 11, steps, ours.single_action_space.n, mask)
+    ends = 0
+    for t, (x, y) in enumerate(zip(a, b, strict=True)):
+        _assert_same(x, y, f"output {t}")
+        ends += "final_obs" in x[-1]
+    assert ends >= 2  # episodes ended on several steps (110 steps of 4 frames against a 200-frame cap)
+    ours.close()
+    theirs.close()
 
 
-def test_vector_same_step_autoreset_and_episode_statistics(vec):
-    obs0, records = _run_until_each_done(vec, seed=0)
-    assert obs0.shape == (3, 4, 84, 84) and obs0.dtype == np.uint8
-    returns, raw, length = np.zeros(3), np.zeros(3), np.zeros(3, int)
-    ended = np.zeros(3, int)
-    for obs, reward, term, trunc, info in records:
-        assert obs.shape == (3, 4, 84, 84) and reward.shape == term.shape == trunc.shape == (3,)
-        assert info["frames"].shape == (3,) and info["_frames"].all()
+@pytest.mark.parametrize("ale_id,env_id", [("PongNoFrameskip-v4", "PongNoFrameskip-v4"), ("ALE/Pong-v5", "Pong-v5")])
+def test_vector_env_equals_ale_sync_vector_env(ale_id, env_id):
+    """Against ALE's own envs in SyncVectorEnv (no sticky actions): the same observations, rewards,
+    flags and ALE info keys, final_obs and final_info included."""
+    kwargs = {"repeat_action_probability": 0.0, "max_num_frames_per_episode": CAP}
+    ours = gym.make_vec(f"jaxpong/{env_id}", num_envs=2, **kwargs)
+    theirs = gym.vector.SyncVectorEnv([lambda: gym.make(ale_id, **kwargs)] * 2,
+                                      autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    steps = 60 if env_id == "Pong-v5" else 3 * CAP // 2
+    keys = {"lives", "episode_frame_number", "frame_number", "seeds"}
+    for t, (x, y) in enumerate(zip(_play(ours, 3, steps, 6), _play(theirs, 3, steps, 6), strict=True)):
+        for u, v in zip(x[:-1], y[:-1], strict=True):
+            _assert_same(u, v, f"step {t}")
+        info = {k: v for k, v in x[-1].items() if k.lstrip("_") in keys | {"final_obs"}}
+        if "final_info" in x[-1]:
+            info["final_info"] = {k: v for k, v in x[-1]["final_info"].items() if k.lstrip("_") in keys}
+            info["_final_info"] = x[-1]["_final_info"]
+        _assert_same(info, y[-1], f"info {t}")
+    ours.close()
+    theirs.close()
+
+
+def test_vector_record_episode_statistics_with_its_defaults():
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(
+        gym.make_vec("jaxpong/PongDQN-v0", num_envs=3, max_num_frames_per_episode=CAP))
+    envs.reset(seed=0)
+    returns, lengths, seen = np.zeros(3), np.zeros(3, int), 0
+    for actions in np.random.default_rng(0).integers(0, 3, (70, 3)):
+        _, reward, term, trunc, info = envs.step(actions)
         returns += reward
-        raw += info["raw_reward"]
-        length += 1
+        lengths += 1
         done = term | trunc
-        if not done.any():
-            assert "final_obs" not in info and "episode" not in info
-            continue
-        np.testing.assert_array_equal(info["_final_obs"], done)
-        np.testing.assert_array_equal(info["_final_info"], done)
-        np.testing.assert_array_equal(info["_episode"], done)
-        assert set(info["final_info"]) == {k for k in info if k.lstrip("_") not in ("final_obs", "final_info", "episode")}
-        assert info["final_info"]["ball_in_play"].dtype == np.bool_
-        for i in np.flatnonzero(done):
-            assert trunc[i] and not term[i]  # the frame cap, long before a side reaches 21
-            final = info["final_obs"][i]
-            assert final.shape == (4, 84, 84) and not np.array_equal(final, obs[i])
-            np.testing.assert_array_equal(obs[i], obs0[i])  # the next episode's first observation
-            assert info["final_info"]["episode_frame_number"][i] == CAP
-            assert info["episode"]["l"][i] == length[i]
-            assert info["episode"]["r"][i] == pytest.approx(returns[i])
-            assert info["episode"]["raw_score"][i] == pytest.approx(raw[i])
-        for i in np.flatnonzero(~done):
-            assert info["final_obs"][i] is None and info["episode"]["l"][i] == 0
-        returns[done], raw[done], length[done] = 0, 0, 0
-        ended += done
-    assert (ended >= 1).all()
-    # The no-op starts differ, so the three episodes did not all end on the same step.
-    assert len({np.flatnonzero([r[2][i] | r[3][i] for r in records])[0] for i in range(3)}) > 1
+        if done.any():
+            np.testing.assert_array_equal(info["_episode"], done)
+            np.testing.assert_array_equal(info["episode"]["l"][done], lengths[done])
+            np.testing.assert_allclose(info["episode"]["r"][done], returns[done])
+            returns[done], lengths[done], seen = 0, 0, seen + done.sum()
+    assert seen >= 3
+    frames = jgym.JaxPongVectorEnv("PongDQN-v0", 2, render_mode="rgb_array")
+    frames.reset(seed=0)
+    shown = frames.render()
+    assert len(shown) == 2 and shown[0].shape == (210, 160, 3) and shown[0].dtype == np.uint8
 
 
-def test_vector_statistics_equal_gymnasium_record_episode_statistics(vec):
-    """Without its own statistics the env runs under gymnasium's wrapper, which agrees with them."""
-    plain = jgym.JaxPongVectorEnv(
-        "PongDQN-v0", 3, max_num_frames_per_episode=CAP, record_episode_statistics=False, render_mode="rgb_array"
-    )
-    wrapped = gym.wrappers.vector.RecordEpisodeStatistics(plain)
-    _, ours = _run_until_each_done(vec, seed=1)
-    _, theirs = _run_until_each_done(wrapped, seed=1)
-    for a, b in zip(ours, theirs, strict=True):
-        np.testing.assert_array_equal(a[0], b[0])
-        assert ("episode" in a[4]) == ("episode" in b[4])
-        if "episode" in a[4]:
-            np.testing.assert_array_equal(a[4]["_episode"], b[4]["_episode"])
-            np.testing.assert_array_equal(a[4]["episode"]["l"], b[4]["episode"]["l"])
-            np.testing.assert_allclose(a[4]["episode"]["r"], b[4]["episode"]["r"])
-    frames = plain.render()
-    assert len(frames) == 3 and frames[0].shape == (210, 160, 3) and frames[0].dtype == np.uint8
-
-
-def test_vector_seeding_and_invalid_actions(vec):
-    first = _run_until_each_done(vec, seed=5, steps=10)
-    again = _run_until_each_done(vec, seed=5, steps=10)
-    for a, b in zip(first[1], again[1], strict=True):
-        np.testing.assert_array_equal(a[0], b[0])
-    vec.reset(seed=0)
-    with pytest.raises(ValueError, match="invalid action 3"):
-        vec.step(np.array([0, 3, 1]))
+def test_vector_invalid_input_is_a_clear_error():
+    envs = gym.make_vec("jaxpong/PongNoFrameskip-v4", num_envs=3)
+    with pytest.raises(gym.error.ResetNeeded):
+        envs.step(np.zeros(3, int))
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=r"invalid actions .*expected shape \(3,\) of integers in 0..5 \(bad: 6\)"):
+        envs.step(np.array([0, 6, 1]))
     with pytest.raises(ValueError, match=r"expected shape \(3,\)"):
-        vec.step(np.array([0, 1]))
-    with pytest.raises(ValueError, match="reset_mask"):
-        vec.reset(options={"reset_mask": np.array([True, False, False])})
+        envs.step(np.array([0, 1]))
+    with pytest.raises(ValueError, match="invalid seed"):
+        envs.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match="invalid reset_mask"):
+        envs.reset(options={"reset_mask": np.array([1, 0, 0])})
+    with pytest.raises(ValueError, match="invalid autoreset_mode"):
+        jgym.JaxPongVectorEnv("PongNoFrameskip-v4", 2, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    with pytest.raises(ValueError, match="invalid num_envs 0"):
+        jgym.JaxPongVectorEnv("PongNoFrameskip-v4", 0)
