@@ -28,13 +28,14 @@ ale-py). What such clients rely on, and how it is honoured:
   ``SyncVectorEnv`` over ``JaxPongEnv`` with ``autoreset_mode=SAME_STEP``; no ``episode`` key of its
   own, so gymnasium's ``RecordEpisodeStatistics`` wraps it with its defaults.
 
-Host cost. A gymnasium step is one small XLA program whose every result the caller needs at once, so
-what costs is the host side of the call. Each step is one jitted call with a handful of arrays in and
-out: the ~30 scalars of the state (and the JAX key) travel packed in one int32 vector (``_Layout``),
-the params likewise, the actions are device constants made once, and the scalar results come back in
-one vector decoded by a precomputed table. JAX's asynchronous CPU dispatch roughly triples the cost of
-such programs, so the first env built switches it off where that is still possible (see
-``_inline_cpu_dispatch``).
+Host cost. A gymnasium step is a small XLA program whose every result the caller needs at once, so
+the host side of the call weighs as much as the game. A step is one jitted call with a handful of
+arrays in and out (plus one more that draws the screen, see ``_Compiled``): the ~30 scalars of the
+state and its JAX key travel packed in one int32 vector (``_Layout``), the params likewise, the
+actions are device constants made once, and the scalar results come back in one vector that one
+``struct.unpack`` decodes (``_Results``). JAX's asynchronous CPU dispatch makes such programs several
+times slower, so the first env built switches it off while that is still possible
+(``_inline_cpu_dispatch``).
 
 Compiled functions are cached per env id and static keywords (runtime ones such as
 ``repeat_action_probability`` are arguments), so the copies gymnasium makes of an env (``check_env``,
@@ -66,7 +67,6 @@ from jaxpong.wrappers import AtariEnv
 
 ENV_IDS = tuple(jaxpong.REGISTRY)  # "Pong-v5", "PongNoFrameskip-v4", "PongDQN-v0"
 METADATA = {"render_modes": ["rgb_array"], "render_fps": 60}
-ALE_INFO_KEYS = ("lives", "episode_frame_number", "frame_number")
 FULL_ACTIONS = 18  # ALE's legal action set; ale.act takes these (ale_py.Action values)
 _SMALL = 64  # leaves of up to this many elements travel packed (see _Layout)
 
@@ -89,7 +89,8 @@ def _inline_cpu_dispatch():
 
 
 def _bits(x):
-    """A leaf as int32 values: bit-cast where 4 bytes wide, converted (exactly) where narrower."""
+    """A leaf as int32 values: bit-cast where 4 bytes wide (float32, uint32), converted (exactly)
+    where narrower (bool, int8, uint16, ...)."""
     x = jnp.asarray(x)
     if x.dtype.itemsize == 4 and x.dtype != jnp.int32:
         return jax.lax.bitcast_convert_type(x, jnp.int32).reshape(-1)
@@ -112,7 +113,7 @@ class _Layout:
         self.specs = [(tuple(x.shape), np.dtype(x.dtype)) for x in leaves]
         self.packed = [
             i for i, (shape, dtype) in enumerate(self.specs)
-            if math.prod(shape) <= _SMALL and dtype.kind in "biuf" and dtype.itemsize <= 4
+            if math.prod(shape) <= _SMALL and ((dtype.kind in "biu" and dtype.itemsize <= 4) or dtype == np.float32)
         ]
         self.big = [i for i in range(len(leaves)) if i not in self.packed]
         ends = np.cumsum([math.prod(self.specs[i][0]) for i in self.packed], dtype=int)
@@ -146,7 +147,7 @@ class _Results:
         if self.layout.big:
             raise ValueError(f"info values too large to pack: {[self.names[i - 4] for i in self.layout.big]}")
         self.fields = [(*self.layout.spans[i], *self.layout.specs[i]) for i in range(len(self.specs))]
-        self._struct = struct.Struct("<" + "".join(("f" if d.kind == "f" else "i") * (b - a) for a, b, _, d in self.fields))
+        self._struct = struct.Struct("<" + "".join(_STRUCT_CODE.get(d, "i") * (b - a) for a, b, _, d in self.fields))
         self._getters = [_getter(*field) for field in self.fields]
 
     def pack(self, reward, terminated, truncated, episode_frame, info):
@@ -167,12 +168,15 @@ class _Results:
         values = []
         for a, b, shape, dtype in self.fields:
             if shape == ():
-                col = mat[:, a]
-                values.append(col.view(np.float32).astype(np.float64) if dtype.kind == "f"
+                col = mat[:, a].view(dtype) if dtype.itemsize == 4 else mat[:, a]
+                values.append(col.astype(np.float64) if dtype.kind == "f"
                               else col != 0 if dtype.kind == "b" else col.astype(np.int64))
             else:
                 values.append(_host_array(mat[:, a:b], (n,) + shape, dtype))
         return values[0], values[1], values[2], values[3], dict(zip(self.names, values[4:]))
+
+
+_STRUCT_CODE = {np.dtype(np.float32): "f", np.dtype(np.uint32): "I"}  # the others are int32 words
 
 
 def _getter(a, b, shape, dtype):
@@ -582,16 +586,11 @@ class JaxPongEnv(gymnasium.Env):
 
     def _emulated(self, obs=None):
         """After emulated frames: the screen is the new state's (ALE keeps it until the next frame,
-        through restoreState). Returns a copy of ``obs`` for the caller; where ``obs`` is the screen,
-        it is kept for ``getScreenRGB``."""
+        through restoreState). Returns ``obs`` as a numpy array of the caller's own; where ``obs`` is
+        the screen, the device array is kept for ``getScreenRGB``."""
         self._screen_carry = (self._vec, self._big)
-        self._screens = {}
-        if obs is None:
-            return None
-        obs = np.asarray(obs)
-        if self._fns.draws_screen:
-            self._screens["rgb"] = obs
-        return obs.copy()
+        self._screens = {"rgb": obs} if self._fns.draws_screen and obs is not None else {}
+        return None if obs is None else np.array(obs)
 
     def _finish_frame(self, results, layout=None):
         """Host bookkeeping after emulated frames: counters, flags, the info dict."""
@@ -611,8 +610,8 @@ class JaxPongEnv(gymnasium.Env):
         self._require_reset()
         if kind not in self._screens:
             draw = self._fns.rgb if kind == "rgb" else self._fns.gray
-            self._screens[kind] = np.asarray(draw(*self._screen_carry))
-        return self._screens[kind]
+            self._screens[kind] = draw(*self._screen_carry)
+        return np.asarray(self._screens[kind])
 
     def clone_state(self, include_rng: bool = False) -> JaxPongALEState:
         """As ale-py's ``AtariEnv.clone_state``."""

@@ -91,6 +91,26 @@ def test_steps_equal_jaxpong_stepped_directly(pong):
         assert got["score_player"] == info["score_player"] and got["raw_reward"] == info["raw_reward"]
 
 
+def test_packed_results_round_trip_every_dtype():
+    """A step's results travel as int32 words (bit-cast or widened); decoded they are the values
+    themselves, as Python scalars for one env and as the arrays SyncVectorEnv stacks for a batch."""
+    values = {"u": np.uint32(4_000_000_000), "f": np.array([1.5, -2.25], np.float32), "b": np.bool_(True),
+              "i8": np.array([-3, 0, 7], np.int8), "h": np.int16(-300), "g": np.array([[True], [False]])}
+    results = jgym._Results({k: jax.ShapeDtypeStruct(np.shape(v), np.asarray(v).dtype) for k, v in values.items()})
+    packed = np.asarray(jax.jit(lambda: results.pack(np.float32(0.15), True, False, 7, values))())
+    reward, terminated, truncated, frame, info = results.decode(packed)
+    assert (reward, terminated, truncated, frame) == (float(np.float32(0.15)), True, False, 7)
+    assert (type(info["u"]), type(info["b"]), type(info["h"])) == (int, bool, int)
+    for k, v in values.items():
+        np.testing.assert_array_equal(info[k], v)
+        assert np.shape(info[k]) == np.shape(v)
+    batch = results.decode_batch(np.stack([packed, packed]))[4]
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)  # for gymnasium's own batching
+    expected = sync._add_info(sync._add_info({}, info, 0), info, 1)
+    for k in info:
+        assert batch[k].dtype == expected[k].dtype and np.array_equal(batch[k], expected[k]), k
+
+
 def test_render_is_the_screen():
     env = gym.make("jaxpong/Pong-v5", render_mode="rgb_array")
     obs, _ = env.reset(seed=0)

@@ -81,3 +81,50 @@ def test_gymnasium_atari_preprocessing_defaults_same_game(seed):
         episodes += 1
     for e in envs:
         e.close()
+
+
+def _cleanrl_make_env(env_id, seed, env_kwargs):
+    """CleanRL's ``dqn_atari.py`` ``make_env``, as written for gymnasium 1.x."""
+    from stable_baselines3.common.atari_wrappers import (
+        ClipRewardEnv, EpisodicLifeEnv, FireResetEnv, MaxAndSkipEnv, NoopResetEnv,
+    )
+
+    def thunk():
+        env = gym.make(env_id, **env_kwargs)
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        env = NoopResetEnv(env, noop_max=30)
+        env = MaxAndSkipEnv(env, skip=4)
+        env = EpisodicLifeEnv(env)
+        if "FIRE" in env.unwrapped.get_action_meanings():
+            env = FireResetEnv(env)
+        env = ClipRewardEnv(env)
+        env = gym.wrappers.ResizeObservation(env, (84, 84))
+        env = gym.wrappers.GrayscaleObservation(env)
+        env = gym.wrappers.FrameStackObservation(env, 4)
+        env.action_space.seed(seed)
+        return env
+
+    return thunk
+
+
+def test_cleanrl_make_env_same_game():
+    """CleanRL's pattern: SB3's wrappers and gymnasium's under a SyncVectorEnv, seeded by
+    ``envs.reset(seed=...)``; its episode statistics come from gymnasium's RecordEpisodeStatistics."""
+    pytest.importorskip("stable_baselines3")
+    seed, kwargs = SEEDS[1], {"max_num_frames_per_episode": 2_000}
+    ale, ours = (gym.vector.SyncVectorEnv([_cleanrl_make_env(env_id, seed + i, kwargs) for i in range(2)])
+                 for env_id in ("PongNoFrameskip-v4", "jaxpong/PongNoFrameskip-v4"))
+    np.testing.assert_array_equal(ours.reset(seed=seed)[0], ale.reset(seed=seed)[0])
+    episodes = 0
+    for t, actions in enumerate(np.random.default_rng(seed).integers(0, 6, (600, 2))):
+        a, b = ale.step(actions), ours.step(actions)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            assert np.array_equal(x, y), f"step {t} differs from ale-py's"
+        if "episode" in a[4]:
+            np.testing.assert_array_equal(b[4]["_episode"], a[4]["_episode"])
+            np.testing.assert_array_equal(b[4]["episode"]["r"], a[4]["episode"]["r"])
+            np.testing.assert_array_equal(b[4]["episode"]["l"], a[4]["episode"]["l"])
+            episodes += a[4]["_episode"].sum()
+    assert episodes >= 2
+    ale.close()
+    ours.close()
