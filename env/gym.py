@@ -163,14 +163,15 @@ class _Results:
 
     def decode_batch(self, mat: np.ndarray):
         """N envs: the same, as the arrays SyncVectorEnv makes of N such values (int -> int64,
-        float -> float64, bool -> bool, arrays stacked)."""
+        float -> float64, bool -> bool, arrays stacked): each kind converted once for the whole
+        matrix, then a column (copied) per value."""
         n = mat.shape[0]
+        as_kind = {"i": mat.astype(np.int64), "b": mat != 0, "f": mat.view(np.float32).astype(np.float64),
+                   "u": mat.view(np.uint32).astype(np.int64)}
         values = []
         for a, b, shape, dtype in self.fields:
             if shape == ():
-                col = mat[:, a].view(dtype) if dtype.itemsize == 4 else mat[:, a]
-                values.append(col.astype(np.float64) if dtype.kind == "f"
-                              else col != 0 if dtype.kind == "b" else col.astype(np.int64))
+                values.append(as_kind[dtype.kind if dtype.itemsize == 4 or dtype.kind == "b" else "i"][:, a].copy())
             else:
                 values.append(_host_array(mat[:, a:b], (n,) + shape, dtype))
         return values[0], values[1], values[2], values[3], dict(zip(self.names, values[4:]))
