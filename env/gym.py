@@ -514,13 +514,15 @@ def _index(action):
         return None
 
 
-class JaxPongEnv(gymnasium.Env):
+class JaxPongEnv(gymnasium.Env, gymnasium.utils.EzPickle):
     """``gymnasium.Env`` over ``jaxpong.make(env_id, **kwargs)``, interchangeable with ale-py's
-    ``AtariEnv`` for clients (see the module docstring)."""
+    ``AtariEnv`` for clients (see the module docstring). Pickles as ale-py's does (``EzPickle``:
+    the constructor's arguments, not the game in progress)."""
 
     metadata = METADATA
 
     def __init__(self, env_id: str = "Pong-v5", render_mode: str | None = None, **kwargs):
+        gymnasium.utils.EzPickle.__init__(self, env_id, render_mode, **kwargs)
         self.render_mode = _check_render_mode(render_mode)
         self.env_id = env_id
         self._fns, params = _compiled(env_id, kwargs)

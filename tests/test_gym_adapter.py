@@ -111,6 +111,16 @@ def test_packed_results_round_trip_every_dtype():
         assert batch[k].dtype == expected[k].dtype and np.array_equal(batch[k], expected[k]), k
 
 
+def test_pickles_as_ale_does():
+    """As ale-py's AtariEnv (EzPickle): a pickle rebuilds the env from its constructor's arguments."""
+    import pickle
+
+    env = jgym.JaxPongEnv("PongNoFrameskip-v4", max_num_frames_per_episode=CAP)
+    copy = pickle.loads(pickle.dumps(env))
+    assert (copy.env_id, copy.params) == (env.env_id, env.params)
+    np.testing.assert_array_equal(copy.reset(seed=1)[0], env.reset(seed=1)[0])
+
+
 def test_render_is_the_screen():
     env = gym.make("jaxpong/Pong-v5", render_mode="rgb_array")
     obs, _ = env.reset(seed=0)
