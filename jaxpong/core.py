@@ -47,6 +47,19 @@ class Environment:
         """Pure step: ``(obs, state, reward, terminated, truncated, info)``."""
         raise NotImplementedError
 
+    def reset_table(self, params):
+        """Every outcome of ``initial``: ``(obs[K], state[K])`` such that ``initial(key, params)`` is
+        row ``reset_row(key)`` of it, or ``None`` where a reset is not one of a few fixed outcomes.
+
+        ALE's reset is deterministic and no-op starts only vary their count, so a vector env can
+        build this once and reset an env by copying a row instead of emulating the no-ops again.
+        """
+        return None
+
+    def reset_row(self, key):
+        """The row of ``reset_table`` that ``initial(key, ...)`` returns."""
+        raise NotImplementedError
+
     def reset(self, key, params=None):
         params = self.default_params() if params is None else params
         self.check_params(params)
@@ -78,6 +91,11 @@ class Environment:
         return ""
 
 
+def deterministic_reset_table(env: Environment, params):
+    """The one-row table of an env whose reset ignores its key."""
+    return jax.tree_util.tree_map(lambda x: x[None], env.initial(jax.random.PRNGKey(0), params))
+
+
 class RawPong(Environment):
     """The raw game: one emulator frame per step, RGB observations, ALE's 6 Pong actions."""
 
@@ -93,6 +111,12 @@ class RawPong(Environment):
 
     def initial(self, key, params):
         return raw.reset_pure(params)
+
+    def reset_table(self, params):
+        return deterministic_reset_table(self, params)
+
+    def reset_row(self, key):
+        return jnp.int32(0)
 
     def transition(self, key, state, action, params):
         return raw.step_pure(state, action, params)

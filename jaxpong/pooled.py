@@ -150,25 +150,27 @@ class SparseObservation:
             r = jnp.arange(top + rs0, top + rs0 + rlen, dtype=jnp.int32)[:, None]
             c = jnp.arange(left + cs0, left + cs0 + clen, dtype=jnp.int32)[None, :]
             src = pooled_pixels(pooled, r, c, digits=top + rs0 <= render.SCORE_ROWS[1]).astype(jnp.float32)
-            part = resize_window(src, jnp.asarray(rrel), jnp.asarray(rw), jnp.asarray(crel), jnp.asarray(cw), limit)
+            part = resize_window(src, rrel, rw, crel, cw, limit)
             out = out.at[d0 : d0 + part.shape[0], e0 : e0 + part.shape[1]].set(part)
 
-        row_s0, row_len, row_rel, row_w = (jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in self.ball_rows)
-        col_s0, col_len, col_rel, col_w = (jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in self.ball_cols)
-        first_row, first_col = jnp.asarray(self.rows.first), jnp.asarray(self.cols.first)
+        # The ball windows: one per pooled frame and ball column, computed as one batch.
+        row_s0, row_len, row_rel, row_w = self.ball_rows
+        col_s0, col_len, col_rel, col_w = self.ball_cols
+        ball_cols = jax.vmap(lambda st: render.ball_rows(st)[0])(pooled.states)  # (SLOTS, 2)
+        a = jnp.clip(pooled.states.ball_y - 15 - top, 0, h - 1)
+        d0 = jnp.repeat(jnp.clip(jnp.asarray(self.rows.first)[a], 0, oh - self.ball_h), 2)
+        x = jnp.clip(ball_cols.reshape(-1) - left, 0, w - 1)
+        e0 = jnp.clip(jnp.asarray(self.cols.first)[x], 0, ow - self.ball_w)
         digits = top <= render.SCORE_ROWS[1]
-        ball_cols, _, _, _ = jax.vmap(render.ball_rows)(pooled.states)  # (SLOTS, 2)
-        for k in range(SLOTS):
-            a = jnp.clip(pooled.states.ball_y[k] - 15 - top, 0, h - 1)
-            d0 = jnp.clip(first_row[a], 0, oh - self.ball_h)
-            s0 = row_s0[d0]
-            r = top + s0 + jnp.arange(row_len, dtype=jnp.int32)[:, None]
-            for j in range(2):
-                x = jnp.clip(ball_cols[k, j] - left, 0, w - 1)
-                e0 = jnp.clip(first_col[x], 0, ow - self.ball_w)
-                t0 = col_s0[e0]
-                c = left + t0 + jnp.arange(col_len, dtype=jnp.int32)[None, :]
-                src = pooled_pixels(pooled, r, c, digits=digits).astype(jnp.float32)
-                part = resize_window(src, row_rel[d0], row_w[d0], col_rel[e0], col_w[e0], limit)
-                out = jax.lax.dynamic_update_slice(out, part, (d0, e0))
+
+        def ball_window(d0, e0):
+            r = top + jnp.asarray(row_s0)[d0] + jnp.arange(row_len, dtype=jnp.int32)[:, None]
+            c = left + jnp.asarray(col_s0)[e0] + jnp.arange(col_len, dtype=jnp.int32)[None, :]
+            src = pooled_pixels(pooled, r, c, digits=digits).astype(jnp.float32)
+            tables = (jnp.asarray(row_rel)[d0], jnp.asarray(row_w)[d0], jnp.asarray(col_rel)[e0], jnp.asarray(col_w)[e0])
+            return resize_window(src, *tables, limit)
+
+        parts = jax.vmap(ball_window)(d0, e0)
+        for i in range(parts.shape[0]):
+            out = jax.lax.dynamic_update_slice(out, parts[i], (d0[i], e0[i]))
         return out

@@ -64,6 +64,12 @@ class RewardShaping(Environment):
     def initial(self, key, params):
         return self.env.initial(key, params)
 
+    def reset_table(self, params):
+        return self.env.reset_table(params)
+
+    def reset_row(self, key):
+        return self.env.reset_row(key)
+
     def transition(self, key, state, action, params):
         before = self.env.game_state(state)
         obs, state, raw_reward, terminated, truncated, info = self.env.transition(key, state, action, params)

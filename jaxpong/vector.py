@@ -2,15 +2,26 @@
 
 Auto-reset is same-step: the step on which an env's episode ends returns the first observation of
 its next episode, with the last one in ``info["final_observation"]`` and the finished episode's
-statistics in ``info["episode"]`` (valid where ``info["done"]``). The reset runs under a
-``lax.cond`` on "any env done", so the many steps on which no episode ends pay no reset (a reset of
-``PongDQN-v0`` emulates up to 30 no-op frames).
+statistics in ``info["episode"]`` (valid where ``info["done"]``).
+
+Resets come from a table: ALE's reset is deterministic and a no-op start only varies its count, so
+``initial`` builds every possible reset once (``env.reset_table``: 30 rows for ``PongDQN-v0``) and
+keeps it in the state; an ending env gets its row copied in, and only the envs that ended are
+touched. An env without a table is reset by its ``initial``, all envs under a ``lax.cond`` on "any
+env done". The table is built from the ``params`` given to ``initial``; ``step`` checks that later
+params match them.
+
+``chunk`` steps the envs in chunks (``lax.map`` over ``vmap``) with the same envs and random
+numbers. It is off by default: with frames held as game states and resets from the table, a
+``PongDQN-v0`` env's working set is its 28 KB frame stack, steps/s per env holds from N = 64 to
+1024 on a 2-core CPU, and chunks of 64 measured 2x slower there (``benchmarks/README.md``).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxpong.core import Environment, select_tree
@@ -23,15 +34,19 @@ class VectorState:
     episode_return: jax.Array  # (N,) float32, the env's (possibly shaped) reward summed
     episode_raw_return: jax.Array  # (N,) float32, the game's reward summed: the raw score difference
     episode_length: jax.Array  # (N,) int32, agent steps
+    reset_table: object = None  # (obs[K], state[K]) of env.reset_table(params), shared by all envs
 
 
 class VectorEnv:
     """``num_envs`` copies of ``env``: ``reset(key, params) -> (obs[N], state)``,
     ``step(key, state, actions[N], params) -> (obs[N], state, reward[N], terminated[N], truncated[N], info)``."""
 
-    def __init__(self, env: Environment, num_envs: int, shards: Shards = Shards()):
+    def __init__(self, env: Environment, num_envs: int, shards: Shards = Shards(), chunk: int | None = None):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"invalid num_envs {num_envs!r}: must be an integer >= 1")
+        if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
+            raise ValueError(f"invalid chunk {chunk!r}: must be an integer >= 1 (or None for the default)")
+        self.chunk = chunk
         self.env = env
         self.num_envs = num_envs
         # Under shard_map each device holds local_envs of the num_envs; keys are drawn for all
@@ -48,12 +63,37 @@ class VectorEnv:
     def reset(self, key, params=None):
         params = self.default_params() if params is None else params
         self.env.check_params(params)
-        return self._jit("initial")(key, params)
+        obs, state = self._jit("initial")(key, params)
+        if state.reset_table is not None:
+            self._table_params = params
+        return obs, state
 
     def step(self, key, state, actions, params=None):
         params = self.default_params() if params is None else params
         self.env.check_action(actions)
+        self.check_table_params(state, params)
         return self._jit("transition")(key, state, actions, params)
+
+    def state_spec(self, env_axis):
+        """The ``PartitionSpec`` tree of a ``VectorState`` whose envs are split over ``env_axis``:
+        per-env arrays split, the reset table replicated."""
+        return VectorState(env_state=env_axis, episode_return=env_axis, episode_raw_return=env_axis,
+                           episode_length=env_axis, reset_table=jax.sharding.PartitionSpec())
+
+    def check_table_params(self, state: VectorState, params):
+        """Raise ``ValueError`` when concrete ``params`` differ from those the reset table was built from."""
+        if state.reset_table is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(params)):
+            return
+        built = self.__dict__.get("_table_params", params)
+        same = jax.tree_util.tree_structure(params) == jax.tree_util.tree_structure(built) and all(
+            np.array_equal(np.asarray(a), np.asarray(b))
+            for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(built))
+        )
+        if not same:
+            raise ValueError(
+                f"params {params!r} differ from those this VectorEnv's state was reset with "
+                f"({self._table_params!r}): its reset table holds their resets; call reset with the new params"
+            )
 
     def _jit(self, name):
         cache = self.__dict__.setdefault("_jit_cache", {})
@@ -61,21 +101,50 @@ class VectorEnv:
             cache[name] = jax.jit(getattr(self, name))
         return cache[name]
 
+    def _map_envs(self, fn, *args):
+        """``vmap(fn)`` over the local envs, in chunks of ``chunk`` when that divides them."""
+        chunk, n = self.chunk, self.local_envs
+        if chunk is None or chunk >= n or n % chunk:
+            return jax.vmap(fn)(*args)
+        split = lambda x: x.reshape((n // chunk, chunk) + x.shape[1:])
+        out = jax.lax.map(lambda a: jax.vmap(fn)(*a), jax.tree_util.tree_map(split, args))
+        return jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), out)
+
+    def _env_keys(self, key):
+        return self.shards.take(jax.random.split(key, self.num_envs))
+
     def _reset_all(self, key, params):
-        keys = self.shards.take(jax.random.split(key, self.num_envs))
-        return jax.vmap(self.env.initial, in_axes=(0, None))(keys, params)
+        return self._map_envs(lambda k: self.env.initial(k, params), self._env_keys(key))
 
     def initial(self, key, params):
-        obs, env_state = self._reset_all(key, params)
+        table = self.env.reset_table(params)
+        if table is None:
+            obs, env_state = self._reset_all(key, params)
+        else:
+            rows = jax.vmap(self.env.reset_row)(self._env_keys(key))
+            obs, env_state = jax.tree_util.tree_map(lambda t: t[rows], table)
         zeros = jnp.zeros(self.local_envs, jnp.float32)
-        return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.local_envs, jnp.int32))
+        return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.local_envs, jnp.int32), table)
+
+    def _reset_from_table(self, key, table, done, obs, env_state):
+        """Copy each ended env's reset row in, one env at a time: the work is the envs that ended."""
+        rows = jax.vmap(self.env.reset_row)(self._env_keys(key))
+
+        def one(carry):
+            obs, env_state, left = carry
+            i = jnp.argmax(left)
+            fresh_obs, fresh_state = jax.tree_util.tree_map(lambda t: t[rows[i]], table)
+            put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, i, 0)
+            return put(obs, fresh_obs), jax.tree_util.tree_map(put, env_state, fresh_state), left.at[i].set(False)
+
+        obs, env_state, _ = jax.lax.while_loop(lambda c: c[2].any(), one, (obs, env_state, done))
+        return obs, env_state
 
     def transition(self, key, state: VectorState, actions, params):
         key_step, key_reset = jax.random.split(key)
-        keys = self.shards.take(jax.random.split(key_step, self.num_envs))
-        obs, env_state, reward, terminated, truncated, info = jax.vmap(
-            self.env.transition, in_axes=(0, 0, 0, None)
-        )(keys, state.env_state, actions, params)
+        obs, env_state, reward, terminated, truncated, info = self._map_envs(
+            lambda k, s, a: self.env.transition(k, s, a, params), self._env_keys(key_step), state.env_state, actions
+        )
         done = terminated | truncated
         raw_reward = info.get("raw_reward", reward)
         episode = {
@@ -84,17 +153,22 @@ class VectorEnv:
             "length": state.episode_length + 1,
         }
 
-        def reset_done(_):
-            fresh_obs, fresh_state = self._reset_all(key_reset, params)
-            return select_tree(done, fresh_obs, obs), select_tree(done, fresh_state, env_state)
+        if state.reset_table is None:
+            def reset_done(_):
+                fresh_obs, fresh_state = self._reset_all(key_reset, params)
+                return select_tree(done, fresh_obs, obs), select_tree(done, fresh_state, env_state)
 
-        next_obs, next_env_state = jax.lax.cond(done.any(), reset_done, lambda _: (obs, env_state), None)
+            next_obs, next_env_state = jax.lax.cond(done.any(), reset_done, lambda _: (obs, env_state), None)
+        else:
+            next_obs, next_env_state = self._reset_from_table(key_reset, state.reset_table, done, obs, env_state)
         keep = ~done
         new_state = VectorState(
             env_state=next_env_state,
             episode_return=jnp.where(keep, episode["return"], 0.0),
             episode_raw_return=jnp.where(keep, episode["raw_return"], 0.0),
             episode_length=jnp.where(keep, episode["length"], 0),
+            reset_table=state.reset_table,
         )
         info = info | {"done": done, "final_observation": obs, "episode": episode}
         return next_obs, new_state, reward, terminated, truncated, info
+

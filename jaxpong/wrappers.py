@@ -28,7 +28,7 @@ from flax import struct
 from jaxpong import env as raw
 from jaxpong import render
 from jaxpong import pooled as pooled_lib
-from jaxpong.core import Environment, RawPong, select_tree
+from jaxpong.core import Environment, RawPong, deterministic_reset_table, select_tree
 from jaxpong.resize import AreaResize, area_resize_table, opaque_inf  # noqa: F401  (re-exported)
 from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE, EnvParams, EnvState, initial_state
 
@@ -100,6 +100,12 @@ class AtariEnv(Environment):
         """ALE's reset: deterministic; the previous action becomes NOOP."""
         state = AtariState(game=initial_state(), last_action=jnp.int32(0))
         return self.observe(state), state
+
+    def reset_table(self, params):
+        return deterministic_reset_table(self, params)
+
+    def reset_row(self, key):
+        return jnp.int32(0)
 
     def observe(self, state: AtariState):
         return render.render(state.game)
@@ -244,9 +250,25 @@ class AtariPreprocessing(Environment):
         self.env.check_params(params)
 
     def initial(self, key, params):
-        key_noops, key_reset = jax.random.split(key)
-        noops = jax.random.randint(key_noops, (), 1, self.noop_max + 1) if self.noop_max > 0 else 0
-        return self.reset_with_noops(key_reset, params, noops)
+        _, key_reset = jax.random.split(key)
+        return self.reset_with_noops(key_reset, params, self._noops(key))
+
+    def _noops(self, key):
+        key_noops, _ = jax.random.split(key)
+        return jax.random.randint(key_noops, (), 1, self.noop_max + 1) if self.noop_max > 0 else jnp.int32(0)
+
+    def reset_table(self, params):
+        """Row k: the reset after k + 1 no-ops (after none when ``noop_max`` is 0). The no-ops are
+        NOOPs, and a sticky repeat after a reset repeats NOOP, so the key picks only the count; the
+        inner env's reset must itself be deterministic (a one-row table)."""
+        inner = self.env.reset_table(params)
+        if inner is None or jax.tree_util.tree_leaves(inner)[0].shape[0] != 1:
+            return None
+        counts = jnp.arange(1, self.noop_max + 1) if self.noop_max > 0 else jnp.zeros(1, jnp.int32)
+        return jax.vmap(self.reset_with_noops, in_axes=(None, None, 0))(jax.random.PRNGKey(0), params, counts)
+
+    def reset_row(self, key):
+        return jnp.maximum(self._noops(key) - 1, 0)
 
     def reset_with_noops(self, key, params, noops):
         """Reset, then ``noops`` NOOP steps of the inner env (gymnasium draws 1..noop_max)."""
@@ -360,6 +382,17 @@ class FrameStackObservation(Environment):
         stack = jnp.broadcast_to(obs, self.observation_shape)
         return stack, StackState(inner=inner, stack=stack)
 
+    def reset_table(self, params):
+        table = self.env.reset_table(params)
+        if table is None:
+            return None
+        obs, inner = table
+        stack = jnp.broadcast_to(obs[:, None], (obs.shape[0],) + self.observation_shape)
+        return stack, StackState(inner=inner, stack=stack)
+
+    def reset_row(self, key):
+        return self.env.reset_row(key)
+
     def transition(self, key, state: StackState, action, params):
         obs, inner, reward, terminated, truncated, info = self.env.transition(key, state.inner, action, params)
         stack = jnp.concatenate([state.stack[1:], obs[None]], axis=0)
@@ -404,6 +437,12 @@ class ActionSubset(Environment):
 
     def initial(self, key, params):
         return self.env.initial(key, params)
+
+    def reset_table(self, params):
+        return self.env.reset_table(params)
+
+    def reset_row(self, key):
+        return self.env.reset_row(key)
 
     def transition(self, key, state, action, params):
         return self.env.transition(key, state, self._inner(action), params)

@@ -260,7 +260,7 @@ def make_train(config: Config) -> Trainer:
     env_axis, steps_env_axis = P("data"), P(None, "data")
     buffer_specs = replay.ReplayBuffer(frames=steps_env_axis, actions=steps_env_axis, rewards=steps_env_axis,
                                        dones=steps_env_axis, firsts=steps_env_axis, count=P())
-    state_specs = TrainState(params=P(), target_params=P(), opt_state=P(), env_state=env_axis, obs=env_axis,
+    state_specs = TrainState(params=P(), target_params=P(), opt_state=P(), env_state=venv.state_spec(env_axis), obs=env_axis,
                              first=env_axis, buffer=buffer_specs, acc=env_axis, probe_obs=P(), epsilon=P(), rng=P(),
                              vector_steps=P(), updates=P(), episodes=P())
     per_env = {k: steps_env_axis for k in ("done", "total_reward", "score", "length", "mean_q", "max_q", "loss", "epsilon")}
