@@ -73,19 +73,54 @@ def _rounded(x, limit):
     return jnp.where(x > limit, jnp.float32(0), x)
 
 
+def _take(x, index, axis):
+    """``jnp.take(x, index, axis)``; a static ``index`` becomes a few strided slices (one per run of
+    constant stride), which the CPU reads as contiguous rows instead of a per-element gather."""
+    if not isinstance(index, np.ndarray):
+        return jnp.take(x, index, axis=axis)
+    pieces, start = [], 0
+    while start < len(index):
+        end = start + 1
+        stride = int(index[end] - index[start]) if end < len(index) else 1
+        while end < len(index) and stride > 0 and index[end] - index[end - 1] == stride:
+            end += 1
+        if stride <= 0:
+            stride, end = 1, start + 1
+        pieces.append(jax.lax.slice_in_dim(x, int(index[start]), int(index[end - 1]) + 1, stride, axis))
+        start = end
+    return pieces[0] if len(pieces) == 1 else jnp.concatenate(pieces, axis=axis)
+
+
+def contiguous_taps(index, weight, n_in):
+    """The table with each zero-weight (padding) tap moved next to the output's real taps: a tap of
+    weight 0 adds +0.0 wherever it reads, and in place it keeps the runs of ``_take`` long."""
+    taps = np.minimum(index[:, :1] + np.arange(index.shape[1])[None, :], n_in - 1).astype(np.int32)
+    return np.where(weight > 0, index, taps), weight
+
+
 def resize_window(src, row_index, row_weight, col_index, col_weight, limit):
     """INTER_AREA outputs for a rectangle: ``src`` float32[h, w(, C)] holds every source pixel the
     outputs read, ``row_index`` / ``col_index`` (outputs, taps) index into ``src`` (padded taps have
-    weight 0), and the result is uint8[outputs_rows, outputs_cols(, C)]."""
-    col_w = col_weight.reshape((1,) + col_weight.shape[:1] + (1,) * (src.ndim - 2) + col_weight.shape[1:])
+    weight 0), and the result is uint8[outputs_rows, outputs_cols(, C)]. Static (numpy) tables run
+    the horizontal pass on the transposed source, so both passes slice major axes."""
+    static = isinstance(col_index, np.ndarray) and isinstance(row_index, np.ndarray)
+    col_weight, row_weight = jnp.asarray(col_weight), jnp.asarray(row_weight)
+    extra = (1,) * (src.ndim - 2)
+    # Horizontal: buf[:, d] = ((S[:, i0] * w0) + S[:, i1] * w1) + ...
+    cols_first = jnp.swapaxes(src, 0, 1) if static else src
+    col_axis = 0 if static else 1
+    col_w = col_weight.reshape((col_weight.shape[0], 1) + extra + (-1,) if static else (1, col_weight.shape[0]) + extra + (-1,))
     buf = None
     for j in range(col_index.shape[1]):
-        term = _rounded(jnp.take(src, col_index[:, j], axis=1) * col_w[..., j], limit)
+        term = _rounded(_take(cols_first, col_index[:, j], col_axis) * col_w[..., j], limit)
         buf = term if buf is None else buf + term
-    row_w = row_weight.reshape(row_weight.shape[:1] + (1,) * (src.ndim - 1) + row_weight.shape[1:])
+    if static:
+        buf = jnp.swapaxes(buf, 0, 1)
+    # Vertical: out[d] = ((beta0 * buf[r0]) + beta1 * buf[r1]) + ...
+    row_w = row_weight.reshape((row_weight.shape[0], 1) + extra + (-1,))
     out = None
     for j in range(row_index.shape[1]):
-        term = _rounded(row_w[..., j] * jnp.take(buf, row_index[:, j], axis=0), limit)
+        term = _rounded(row_w[..., j] * _take(buf, row_index[:, j], 0), limit)
         out = term if out is None else out + term
     return jnp.clip(jnp.rint(out), 0, 255).astype(jnp.uint8)
 
@@ -97,14 +132,14 @@ class AreaResize:
     def __init__(self, in_shape: tuple[int, int], out_shape: tuple[int, int]):
         check_scale(in_shape, out_shape)
         self.in_shape, self.out_shape = tuple(in_shape), tuple(out_shape)
-        self.rows = area_resize_table(in_shape[0], out_shape[0])
-        self.cols = area_resize_table(in_shape[1], out_shape[1])
+        self.rows = contiguous_taps(*area_resize_table(in_shape[0], out_shape[0]), in_shape[0])
+        self.cols = contiguous_taps(*area_resize_table(in_shape[1], out_shape[1]), in_shape[1])
 
     def __call__(self, image, limit):
         """uint8[H, W] or uint8[H, W, C] -> uint8 resized. ``limit`` is +inf known only at run time
         (``opaque_inf``, or an argument of the jitted caller): the FMA guard."""
         src = jnp.asarray(image).astype(jnp.float32)
-        return resize_window(src, *map(jnp.asarray, self.rows), *map(jnp.asarray, self.cols), limit)
+        return resize_window(src, *self.rows, *self.cols, limit)
 
 
 def _touched(index, weight, n_in):
@@ -156,7 +191,7 @@ class AxisWindows:
         s0 = int(self.src_lo[lo])
         length = int(self.src_hi[hi - 1]) - s0 + 1
         w = self.weight[lo:hi]
-        rel = np.where(w > 0, self.index[lo:hi] - s0, 0).astype(np.int32)
+        rel, w = contiguous_taps(np.where(w > 0, self.index[lo:hi] - s0, 0).astype(np.int32), w, length)
         return s0, length, rel, w
 
 
