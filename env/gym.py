@@ -74,9 +74,9 @@ _SMALL = 64  # leaves of up to this many elements travel packed (see _Layout)
 def _inline_cpu_dispatch():
     """Run JAX's CPU computations inline instead of on a dispatch thread.
 
-    Measured here: one frame of game logic 92 -> 27 us, one RGB frame 88 -> 26 us. Asynchronous
-    dispatch lets the caller run ahead of the device; a gymnasium step needs its result before it
-    can return, so it buys nothing. The flag is read when JAX starts its CPU backend, so it is set
+    Measured here (a jitted frame of game logic, 4 processes each way): 91-95 us a call with
+    asynchronous dispatch, 26-31 us inline. Asynchronous dispatch lets the caller run ahead of the
+    device; a gymnasium step needs its result before it can return, so it buys nothing. The flag is read when JAX starts its CPU backend, so it is set
     only if that has not happened yet and the user has not chosen (``JAX_CPU_ENABLE_ASYNC_DISPATCH``).
     """
     from jax._src import xla_bridge
@@ -211,8 +211,8 @@ class _Compiled:
     advanced by one compiled call and drawn by another (``rgb``, also ``getScreenRGB``'s). Compiled
     together, XLA fuses the scalar logic that makes the state into the per-pixel loop that draws
     it and so runs the logic once per pixel: one PongNoFrameskip-v4 step took 190 us fused against
-    147 us as two calls (interleaved, same run; optimization barriers do not survive XLA:CPU's
-    fusion, and a ``lax.cond`` around the drawing cost more than the second call).
+    147 us as two calls (interleaved in one run, machine shared; optimization barriers do not
+    survive XLA:CPU's fusion, and a ``lax.cond`` around the drawing cost more than the second call).
     """
 
     def __init__(self, env, params):
