@@ -390,9 +390,9 @@ class JaxPongALEState:
     """``cloneState()``'s result, as ``ale_py.ALEState``: the whole game (a pytree, so exact), its
     frame counters and, with ``include_rng``, the random key (sticky actions) to restore too."""
 
-    owner: object  # the _Compiled whose layout the carry has
-    vec: jax.Array
-    big: tuple
+    owner: object = dataclasses.field(repr=False)  # the _Compiled whose layout the carry has
+    vec: jax.Array = dataclasses.field(repr=False)
+    big: tuple = dataclasses.field(repr=False)
     frame_number: int
     episode_frame: int
     terminated: bool
@@ -495,7 +495,8 @@ class JaxPongALE:
     def restoreState(self, state: JaxPongALEState) -> None:  # noqa: N802
         env = self._env
         if not isinstance(state, JaxPongALEState) or state.owner is not env._fns:
-            raise ValueError(f"invalid state {state!r}: expected a cloneState() of a jaxpong/{env.env_id} env")
+            raise ValueError(f"invalid state {type(state).__name__}: expected a cloneState() of a "
+                             f"jaxpong/{env.env_id} env")
         vec = state.vec
         if not state.include_rng and env._vec is not None:  # keep the current random stream, as ALE
             k = env._fns.key_end
