@@ -25,8 +25,8 @@ run, the median in brackets; the ratio is jaxpong's over ALE's, best over best a
 median. ``cores``: CPU time of this process per wall second during the best run; ``other``: the CPU
 time other processes took meanwhile, in cores.
 
-    PYTHONPATH=. python benchmarks/gym_clients.py            # full run: ~4 minutes on 2 cores
-    PYTHONPATH=. python benchmarks/gym_clients.py --quick    # smoke run, ~1 minute
+    PYTHONPATH=. python benchmarks/gym_clients.py            # full run: ~70 s on 2 cores
+    PYTHONPATH=. python benchmarks/gym_clients.py --quick    # smoke run, ~25 s
 """
 
 from __future__ import annotations
