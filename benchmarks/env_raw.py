@@ -1,4 +1,5 @@
-"""Raw frames/s of the jaxpong env (one emulator frame per step, RGB obs rendered every frame).
+"""Raw frames/s of the jaxpong env (one emulator frame per step, RGB obs rendered every frame),
+side by side with one ALE env.
 
 For each batch size N the env is ``vmap``-ed over N games inside one ``jax.lax.scan``:
 
@@ -6,33 +7,27 @@ For each batch size N the env is ``vmap``-ed over N games inside one ``jax.lax.s
 * the full ``jaxpong.env.step`` (game logic + the ``uint8[210, 160, 3]`` RGB render);
 * envs whose episode ended (terminated or truncated) are reset to ``initial_state()`` with
   ``jnp.where`` on the state tree;
-* every obs pixel is consumed: the frames go through ``lax.optimization_barrier`` (so they are
-  materialised as the uint8 array ``env.step`` returns, and the consumer is not fused into the
-  renderer), then the sum of the whole batch (as int32, wrapping) is added to a checksum in the
-  carry, so XLA cannot drop the rendering. Obs are never stacked in the scan output (4096 envs x
-  210x160x3 bytes is 413 MB per frame step).
+* every obs byte is consumed: each step's frames are carried to the next iteration (so they are
+  materialised in memory as the uint8 array ``env.step`` returns) and read whole there
+  (``harness.consume``), so XLA can neither drop nor subsample the rendering. Obs are never stacked
+  in the scan output.
 
-Compile time (``jit(...).lower(...).compile()``) is reported separately, and so is the first call
-(first execution of the compiled rollout). The steady state is then ``--repeats`` timed calls
-(``jax.block_until_ready``), plus up to ``--max-extra-runs`` more while the fastest one was
-contended: frames/s is the best of them, the median is printed beside it. The CPU time this process
-and other processes used during the best call is printed too (``cores``, ``other``), because on a
-shared machine contention, not the code, is what makes runs differ.
+Compile time (``jit(...).lower(...).compile()``) is reported separately, and so is the first call.
+Then jaxpong at that N, gymnasium ``ALE/Pong-v5`` (``frameskip=1, repeat_action_probability=0``: RGB
+obs, i.e. ``getScreenRGB`` every frame, random actions) and a raw ``ale.act`` + ``ale.getScreenRGB``
+loop are timed in ``--repeats`` interleaved rounds (``harness.interleave``). frames/s is the best
+round, the median beside it; ``x ALE`` is the median over rounds of jaxpong / gymnasium ALE in the
+same round.
 
-In the same run ALE's single-env speed is measured as the reference: gymnasium ``ALE/Pong-v5`` with
-``frameskip=1, repeat_action_probability=0`` (RGB obs, i.e. ``getScreenRGB`` every frame) stepping
-random actions, and a raw ``ale.act`` + ``ale.getScreenRGB`` loop.
-
-    PYTHONPATH=. python benchmarks/env_raw.py            # full run (a few minutes on 2 CPU cores)
-    PYTHONPATH=. python benchmarks/env_raw.py --quick    # smoke run, N = 1, 64, < 1 minute
-    PYTHONPATH=. python benchmarks/env_raw.py --num-envs 1 256 --frames 512
+    PYTHONPATH=benchmarks python benchmarks/env_raw.py            # full run
+    PYTHONPATH=benchmarks python benchmarks/env_raw.py --quick    # smoke run, N = 1, 64
+    PYTHONPATH=benchmarks python benchmarks/env_raw.py --num-envs 1 256 --frames 512
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import time
 
 import jax
@@ -41,7 +36,8 @@ import numpy as np
 
 from jaxpong import env
 from jaxpong.state import initial_state
-from machine import cpu_model, git_rev, timed
+from harness import compile_seconds, consume, interleave, round_ratio, summary
+from machine import cpu_model, git_rev
 
 DEFAULT_NUM_ENVS = (1, 4, 16, 64, 256, 1024, 4096)
 
@@ -70,25 +66,23 @@ def make_rollout(num_envs: int, num_frames: int, params, render: bool = True):
     batched_step = jax.vmap(step_one)
 
     def body(carry, _):
-        key, state, checksum, episodes = carry
+        key, state, frame, total, episodes = carry
+        # The last step's frames, as env.step returned them, read whole from the loop's buffer.
+        total = total + consume(frame)
         key, sub = jax.random.split(key)
         actions = jax.random.randint(sub, (num_envs,), 0, env.NUM_ACTIONS, dtype=jnp.int32)
-        obs, state, done = batched_step(state, actions)
-        # The barrier makes XLA materialise the uint8 frames exactly as ``env.step`` returns them
-        # (no fusing of the consumer into the renderer); then every pixel is read: a wrapping int32
-        # sum of the whole (N, 210, 160, 3) batch, added to the carry.
-        obs = jax.lax.optimization_barrier(obs)
-        checksum = checksum + jnp.sum(obs, dtype=jnp.int32)
+        frame, state, done = batched_step(state, actions)
         # Auto-reset finished envs to the (constant) reset state.
         state = jax.tree_util.tree_map(lambda i, s: jnp.where(done, i, s), init, state)
         episodes = episodes + jnp.sum(done, dtype=jnp.int32)
-        return (key, state, checksum, episodes), None
+        return (key, state, frame, total, episodes), None
 
     def rollout(key):
         state = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (num_envs,)), init)
-        carry = (key, state, jnp.int32(0), jnp.int32(0))
-        (_, _, checksum, episodes), _ = jax.lax.scan(body, carry, None, length=num_frames)
-        return checksum, episodes
+        frame = jnp.zeros((num_envs,) + (env.OBSERVATION_SHAPE if render else ()), jnp.uint8 if render else jnp.int32)
+        carry = (key, state, frame, jnp.uint32(0), jnp.int32(0))
+        (_, _, frame, total, episodes), _ = jax.lax.scan(body, carry, None, length=num_frames)
+        return total + consume(frame), episodes
 
     return rollout
 
@@ -98,65 +92,22 @@ def default_frames(num_envs: int, total: int) -> int:
     return max(total // num_envs, 4)
 
 
-# A run is "clean" when other processes kept fewer than this many cores busy during it.
-CLEAN_OTHER_CORES = 0.25
+class JaxRaw:
+    """One compiled rollout of ``num_frames`` frames of ``num_envs`` envs; ``run()`` returns frames."""
 
+    def __init__(self, num_envs: int, num_frames: int, params, render: bool = True):
+        self.compiled, self.compile_s = compile_seconds(jax.jit(make_rollout(num_envs, num_frames, params, render)),
+                                                        jax.random.key(0))
+        t0 = time.perf_counter()
+        jax.block_until_ready(self.compiled(jax.random.key(1)))
+        self.first_s = time.perf_counter() - t0
+        self.frames, self.calls, self.episodes = num_envs * num_frames, 2, 0
 
-def repeat_runs(run_once, repeats: int, max_extra: int):
-    """``repeats`` timed runs of ``run_once() -> timed(...)``, then up to ``max_extra`` more while the
-    fastest run so far was not clean (another process took CPU during it)."""
-    runs = [run_once() for _ in range(repeats)]
-    for _ in range(max_extra):
-        if fastest(runs)[2] < CLEAN_OTHER_CORES:
-            break
-        runs.append(run_once())
-    return runs
-
-
-def fastest(runs):
-    """The ``timed`` result with the shortest wall time."""
-    return min(runs, key=lambda r: r[0])
-
-
-def summarize(frames: int, runs):
-    """frames/s of the best and the median run; cores used (own, other) during the best run."""
-    walls = [r[0] for r in runs]
-    _, own, other, _ = fastest(runs)
-    return {
-        "runs": len(runs),
-        "fps_best": frames / min(walls),
-        "fps_median": frames / statistics.median(walls),
-        "own_cores": own,
-        "other_cores": other,
-        # frames per second of this process's CPU time, in the best run: less sensitive to
-        # contention than wall-clock frames/s, and fair between 1-core ALE and multi-core XLA.
-        "fps_per_cpu_s": frames / min(walls) / max(own, 1e-9),
-    }
-
-
-def bench_jax(num_envs: int, num_frames: int, repeats: int, max_extra: int, params,
-              render: bool = True):
-    rollout = make_rollout(num_envs, num_frames, params, render)
-    t0 = time.perf_counter()
-    compiled = jax.jit(rollout).lower(jax.random.key(0)).compile()
-    compile_s = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(jax.random.key(1)))  # warm-up (first execution, allocations)
-    first_s = time.perf_counter() - t0
-
-    results = []
-
-    def run_once():
-        key = jax.random.key(2 + len(results))
-        return timed(lambda: results.append(jax.block_until_ready(compiled(key))))
-
-    runs = repeat_runs(run_once, repeats, max_extra)
-    episodes = sum(int(ep) for _, ep in results)
-    res = summarize(num_envs * num_frames, runs)
-    res.update(num_envs=num_envs, frames_per_env=num_frames, compile_s=compile_s,
-               first_s=first_s, episodes=episodes, checksum=int(results[-1][0]))
-    return res
+    def run(self):
+        _, episodes = jax.block_until_ready(self.compiled(jax.random.key(self.calls)))
+        self.calls += 1
+        self.episodes += int(episodes)
+        return self.frames
 
 
 # --------------------------------------------------------------------------------------------------
@@ -175,145 +126,104 @@ def _make_ale_env(seed: int):
     return e
 
 
-def bench_ale_gym(num_frames: int, repeats: int, max_extra: int, seed: int = 0):
-    """gymnasium ``ALE/Pong-v5`` (frameskip 1, no sticky actions), uniform random actions."""
-    e = _make_ale_env(seed)
-    rng = np.random.default_rng(seed)
-    n_act = int(e.action_space.n)
-    checksum = [0]
+class AleGym:
+    """gymnasium ``ALE/Pong-v5`` (frameskip 1, no sticky actions), uniform random actions drawn
+    outside the loop; ``run()`` returns frames."""
 
-    def run():
-        actions = rng.integers(0, n_act, size=num_frames)  # drawn outside the timed loop
+    def __init__(self, num_frames: int, seed: int = 0):
+        self.env = _make_ale_env(seed)
+        self.rng = np.random.default_rng(seed)
+        self.num_frames, self.n_act, self.checksum = num_frames, int(self.env.action_space.n), 0
 
-        def loop():
-            obs = None
-            for a in actions:
-                obs, _, terminated, truncated, _ = e.step(a)
-                if terminated or truncated:
-                    e.reset()
-            checksum[0] += int(obs[100, 80, 0])
-
-        return timed(loop)
-
-    run()  # warm-up
-    runs = repeat_runs(run, repeats, max_extra)
-    e.close()
-    return summarize(num_frames, runs)
+    def run(self):
+        obs = None
+        for a in self.rng.integers(0, self.n_act, size=self.num_frames):
+            obs, _, terminated, truncated, _ = self.env.step(a)
+            if terminated or truncated:
+                self.env.reset()
+        self.checksum += int(obs[100, 80, 0])
+        return self.num_frames
 
 
-def bench_ale_raw(num_frames: int, repeats: int, max_extra: int, seed: int = 0):
+class AleRaw:
     """Bare ``ale.act(a)`` + ``ale.getScreenRGB(buf)`` loop on the same emulator, reset on game over."""
-    e = _make_ale_env(seed)
-    ale = e.unwrapped.ale
-    action_set = list(e.unwrapped._action_set)
-    rng = np.random.default_rng(seed)
-    h, w = ale.getScreenDims()
-    buf = np.empty((h, w, 3), np.uint8)
 
-    def run():
-        actions = [action_set[i] for i in rng.integers(0, len(action_set), size=num_frames)]
+    def __init__(self, num_frames: int, seed: int = 0):
+        self.env = _make_ale_env(seed)
+        self.ale = self.env.unwrapped.ale
+        self.action_set = list(self.env.unwrapped._action_set)
+        self.rng = np.random.default_rng(seed)
+        h, w = self.ale.getScreenDims()
+        self.buf = np.empty((h, w, 3), np.uint8)
+        self.num_frames = num_frames
 
-        def loop():
-            for a in actions:
-                ale.act(a)
-                ale.getScreenRGB(buf)
-                if ale.game_over():
-                    ale.reset_game()
-
-        return timed(loop)
-
-    run()  # warm-up
-    runs = repeat_runs(run, repeats, max_extra)
-    e.close()
-    return summarize(num_frames, runs)
+    def run(self):
+        ale, buf = self.ale, self.buf
+        for i in self.rng.integers(0, len(self.action_set), size=self.num_frames):
+            ale.act(self.action_set[i])
+            ale.getScreenRGB(buf)
+            if ale.game_over():
+                ale.reset_game()
+        return self.num_frames
 
 
 # --------------------------------------------------------------------------------------------------
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--num-envs", type=int, nargs="+", default=None,
                     help=f"batch sizes N (default: {' '.join(map(str, DEFAULT_NUM_ENVS))})")
     ap.add_argument("--frames", type=int, default=None,
-                    help="frames per env per timed call, for every N "
-                         "(default: --total-frames / N, at least 4)")
-    ap.add_argument("--total-frames", type=int, default=16384,
-                    help="frames per timed call summed over the N envs, when --frames is not given "
-                         "(default 16384)")
-    ap.add_argument("--repeats", type=int, default=7,
-                    help="timed calls per N and per ALE loop (default 7; frames/s is the best: "
-                         "many short calls make it likely one runs without contention)")
-    ap.add_argument("--max-extra-runs", type=int, default=None,
-                    help="extra timed calls allowed while the fastest one was contended "
-                         f"(other processes >= {CLEAN_OTHER_CORES} cores; default 2 x --repeats)")
-    ap.add_argument("--ale-frames", type=int, default=10000,
-                    help="frames per timed ALE run (default 10000)")
+                    help="frames per env per timed call, for every N (default: --total-frames / N, at least 4)")
+    ap.add_argument("--total-frames", type=int, default=65536,
+                    help="frames per timed call summed over the N envs, when --frames is not given (default 65536)")
+    ap.add_argument("--repeats", type=int, default=5, help="interleaved rounds per N (default 5)")
+    ap.add_argument("--ale-frames", type=int, default=10000, help="frames per timed ALE run (default 10000)")
     ap.add_argument("--no-ale", action="store_true", help="skip the ALE reference")
     ap.add_argument("--no-render", action="store_true",
-                    help="game logic only (env.step_state, no frame drawn): shows what rendering "
-                         "costs; not comparable with ALE's RGB numbers")
-    ap.add_argument("--quick", action="store_true",
-                    help="smoke run: N = 1, 64, 2048 frames per call, 2 repeats (< 1 minute)")
+                    help="game logic only (env.step_state, no frame drawn): not comparable with ALE's RGB numbers")
+    ap.add_argument("--quick", action="store_true", help="smoke run: N = 1, 64, 2048 frames per call, 2 rounds")
     args = ap.parse_args(argv)
-
     if args.quick:
         num_envs = args.num_envs or [1, 64]
-        args.total_frames = min(args.total_frames, 2048)
-        args.repeats = min(args.repeats, 2)
-        args.ale_frames = min(args.ale_frames, 2000)
-        args.max_extra_runs = 0 if args.max_extra_runs is None else args.max_extra_runs
+        args.total_frames, args.repeats, args.ale_frames = min(args.total_frames, 2048), min(args.repeats, 2), 2000
     else:
         num_envs = args.num_envs or list(DEFAULT_NUM_ENVS)
-    if args.max_extra_runs is None:
-        args.max_extra_runs = 2 * args.repeats
     if min(num_envs) < 1 or (args.frames is not None and args.frames < 1) or args.repeats < 1:
         ap.error("--num-envs, --frames and --repeats must be >= 1")
 
     params = env.default_params()
     dev = jax.devices()[0]
-    print(f"jaxpong {git_rev()} | jax {jax.__version__} on {dev.platform} ({dev.device_kind}) | "
-          f"nproc {os.cpu_count()} | CPU {cpu_model()}")
-    print("frames/s: best of the timed runs (median in brackets). Of the best run: f/CPU-s = "
-          "frames per second of this process's CPU time; 'cores' = CPU cores this process used; "
-          "'other' = cores other processes kept busy (contention)")
-
-    ale_fps = None
-    if not args.no_ale:
+    print(f"jaxpong {git_rev(('jaxpong/render.py', 'jaxpong/game.py', 'jaxpong/env.py'))} | jax {jax.__version__} on "
+          f"{dev.platform} ({dev.device_kind}) | nproc {os.cpu_count()} | CPU {cpu_model()}")
+    ale = {} if args.no_ale else {"ALE gym": AleGym(args.ale_frames), "ALE raw": AleRaw(args.ale_frames)}
+    if ale:
         import ale_py
 
-        g = bench_ale_gym(args.ale_frames, args.repeats, args.max_extra_runs)
-        r = bench_ale_raw(args.ale_frames, args.repeats, args.max_extra_runs)
-        ale_fps = g["fps_best"]
-        print()
-        print(f"ALE single env (ale-py {ale_py.__version__}), {args.ale_frames} random-action frames "
-              f"per timed run, RGB frame every frame:")
-        for name, x in (("gymnasium ALE/Pong-v5, frameskip=1, rap=0", g),
-                        ("raw ale.act + getScreenRGB loop", r)):
-            print(f"  {name:<42} {x['fps_best']:>8.0f} frames/s ({x['fps_median']:.0f})  "
-                  f"{x['fps_per_cpu_s']:.0f} frames/CPU-s  cores {x['own_cores']:.2f}  "
-                  f"other {x['other_cores']:.2f}  runs {x['runs']}")
-
-    print()
+        print(f"ALE: ale-py {ale_py.__version__}, one env, {args.ale_frames} random-action frames per run, RGB every frame "
+              f"(gym = gymnasium ALE/Pong-v5 frameskip=1 rap=0; raw = ale.act + getScreenRGB)")
     what = "env.step_state (NO render)" if args.no_render else "env.step (RGB obs every frame)"
-    print(f"jaxpong {what}, vmap over N envs inside lax.scan, "
-          f"'runs' timed calls per N; x ALE = vs gymnasium ALE single env (best vs best)")
-    header = (f"{'N envs':>6} | {'frames/env':>10} | {'frames/s':>9} | {'(median)':>9} | "
-              f"{'x ALE':>6} | {'compile s':>9} | {'1st call s':>10} | {'f/CPU-s':>8} | "
-              f"{'cores':>5} | {'other':>5} | {'runs':>4} | {'episodes':>8}")
+    print(f"jaxpong {what}, vmap over N envs inside lax.scan; {args.repeats} interleaved rounds per N with ALE; "
+          "frames/s best (median); x ALE = median per-round ratio to gymnasium ALE; f/CPU-s = frames per "
+          "second of this process's CPU time; cores / other = cores this process / other processes used")
+    header = (f"{'N envs':>6} | {'frames/env':>10} | {'frames/s':>9} | {'(median)':>9} | {'x ALE':>6} | "
+              f"{'ALE gym':>8} | {'ALE raw':>8} | {'compile s':>9} | {'1st call s':>10} | {'f/CPU-s':>8} | "
+              f"{'cores':>5} | {'other':>5} | {'episodes':>8}")
     print(header)
-    print("-" * len(header))
+    print("-" * len(header), flush=True)
     for n in num_envs:
         frames = args.frames or default_frames(n, args.total_frames)
-        x = bench_jax(n, frames, args.repeats, args.max_extra_runs, params,
-                      render=not args.no_render)
-        ratio = f"{x['fps_best'] / ale_fps:6.2f}" if ale_fps else f"{'-':>6}"
-        print(f"{n:>6} | {frames:>10} | {x['fps_best']:>9.0f} | {x['fps_median']:>9.0f} | "
-              f"{ratio} | {x['compile_s']:>9.2f} | {x['first_s']:>10.2f} | "
-              f"{x['fps_per_cpu_s']:>8.0f} | {x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | "
-              f"{x['runs']:>4} | {x['episodes']:>8}",
-              flush=True)
+        jax_env = JaxRaw(n, frames, params, render=not args.no_render)
+        systems = {"jaxpong": jax_env.run} | {name: a.run for name, a in ale.items()}
+        results = interleave(systems, args.repeats, report=None)
+        x = summary(results["jaxpong"])
+        ratio = f"{round_ratio(results['jaxpong'], [s.rate for s in results['ALE gym']]):6.2f}" if ale else f"{'-':>6}"
+        ale_cols = " | ".join(f"{summary(results[k])['best']:>8.0f}" if k in results else f"{'-':>8}"
+                              for k in ("ALE gym", "ALE raw"))
+        print(f"{n:>6} | {frames:>10} | {x['best']:>9.0f} | {x['median']:>9.0f} | {ratio} | {ale_cols} | "
+              f"{jax_env.compile_s:>9.2f} | {jax_env.first_s:>10.2f} | {x['best'] / max(x['cores'], 1e-9):>8.0f} | "
+              f"{x['cores']:>5.2f} | {x['other']:>5.2f} | {jax_env.episodes:>8}", flush=True)
 
 
 if __name__ == "__main__":

@@ -10,10 +10,10 @@ frames, so frames/s = 4 x steps/s.
    (4)`` with ``AtariParams(repeat_action_probability=0)`` (gymnasium's AtariPreprocessing defaults,
    6 actions, no crop, no shaping), each under ``jaxpong.vector.VectorEnv(env, N)`` (same-step
    auto-reset). One compiled call runs ``T`` agent steps in a ``jax.lax.scan``; uniform random
-   actions are drawn inside the scan from a PRNG key; every observation byte is consumed (a wrapping
-   uint32 sum of the whole ``uint8[N, 4, 84, 84]`` batch read as 32-bit words, behind an optimization barrier so the obs
-   is materialised as a consumer would receive it) and so is every reward (a float32 sum), both
-   accumulated in the carry and returned. The env state carries over from call to call, so episode
+   actions are drawn inside the scan from a PRNG key; every observation byte is consumed (each
+   step's ``uint8[N, 4, 84, 84]`` batch is carried to the next iteration, so it is materialised as a
+   learner would receive it, and read whole there by ``harness.consume``) and so is every reward (a
+   float32 sum), both accumulated in the carry and returned. The env state carries over from call to call, so episode
    ends and their auto-resets happen inside the timed calls as they do in training.
    Compile time (``jit(...).lower(...).compile()``) is reported separately and the first call is a
    warm-up; then ``--repeats`` timed calls (``jax.block_until_ready``).
@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import time
 
 import jax
@@ -56,11 +55,12 @@ import numpy as np
 import jaxpong
 from jaxpong.vector import VectorEnv
 from jaxpong.wrappers import AtariEnv, AtariParams, AtariPreprocessing, FrameStackObservation
-from machine import cpu_model, git_rev, timed
+from harness import consume, interleave, summary
+from machine import cpu_model, git_rev
 
 DEFAULT_NUM_ENVS = (8, 64, 256, 1024)
 # the sources whose digest the report prints beside the git revision
-JAXPONG_SOURCES = ("wrappers.py", "render.py", "vector.py", "game.py", "env.py")
+JAXPONG_SOURCES = ("wrappers.py", "render.py", "pooled.py", "resize.py", "vector.py", "game.py", "env.py")
 FRAMES_PER_STEP = 4
 REFERENCE_N = 8
 BRIEF_ENVPOOL_REFERENCE = 4400.0  # EnvPool Pong-v5, 8 envs, steps/s, as quoted in the brief
@@ -83,20 +83,6 @@ ENVPOOL_KWARGS = dict(
 
 
 # --------------------------------------------------------------------------------------------------
-# timing helpers
-# --------------------------------------------------------------------------------------------------
-
-def summarize(steps: int, runs) -> dict:
-    walls = [r[0] for r in runs]
-    return {
-        "sps_best": steps / min(walls),
-        "sps_median": steps / statistics.median(walls),
-        "own_cores": statistics.mean(r[1] for r in runs),
-        "other_cores": statistics.mean(r[2] for r in runs),
-    }
-
-
-# --------------------------------------------------------------------------------------------------
 # jaxpong
 # --------------------------------------------------------------------------------------------------
 
@@ -111,38 +97,26 @@ def jax_envs():
     }
 
 
-def checksum(x):
-    """Wrapping uint32 sum over every byte of a uint8 array, read as little-endian 32-bit words
-    (a bitcast, so no per-byte widening: ~4x cheaper on CPU than ``jnp.sum(x, dtype=uint32)``)."""
-    if x.dtype != jnp.uint8:
-        return jnp.sum(x).astype(jnp.uint32)
-    flat = x.reshape(-1)
-    pad = (-flat.shape[0]) % 4
-    if pad:
-        flat = jnp.concatenate([flat, jnp.zeros(pad, jnp.uint8)])
-    return jnp.sum(jax.lax.bitcast_convert_type(flat.reshape(-1, 4), jnp.uint32), dtype=jnp.uint32)
-
-
-def make_vector_rollout(env, params, num_envs: int, num_steps: int):
+def make_vector_rollout(env, params, num_envs: int, num_steps: int, chunk: int | None = None):
     """``rollout(key, state) -> (state, obs_checksum, reward_sum, episodes)``: ``num_steps`` agent
-    steps of ``VectorEnv(env, num_envs)`` in one ``lax.scan``."""
-    venv = VectorEnv(env, num_envs)
+    steps of ``VectorEnv(env, num_envs, chunk=chunk)`` in one ``lax.scan``."""
+    venv = VectorEnv(env, num_envs, chunk=chunk)
 
     def body(carry, _):
-        key, state, obs_sum, reward_sum, episodes = carry
+        key, state, obs, obs_sum, reward_sum, episodes = carry
+        obs_sum = obs_sum + consume(obs)  # the last step's batch, read whole from the loop's buffer
         key, k_act, k_step = jax.random.split(key, 3)
         actions = jax.random.randint(k_act, (num_envs,), 0, env.num_actions, dtype=jnp.int32)
         obs, state, reward, terminated, truncated, info = venv.transition(k_step, state, actions, params)
-        obs = jax.lax.optimization_barrier(obs)  # materialise the batch a learner would receive
-        obs_sum = obs_sum + checksum(obs)
         reward_sum = reward_sum + jnp.sum(reward)
         episodes = episodes + jnp.sum(info["done"], dtype=jnp.int32)
-        return (key, state, obs_sum, reward_sum, episodes), None
+        return (key, state, obs, obs_sum, reward_sum, episodes), None
 
     def rollout(key, state):
-        carry = (key, state, jnp.uint32(0), jnp.float32(0), jnp.int32(0))
-        (_, state, obs_sum, reward_sum, episodes), _ = jax.lax.scan(body, carry, None, length=num_steps)
-        return state, obs_sum, reward_sum, episodes
+        obs = jnp.zeros((num_envs,) + tuple(env.observation_shape), env.observation_dtype)
+        carry = (key, state, obs, jnp.uint32(0), jnp.float32(0), jnp.int32(0))
+        (_, state, obs, obs_sum, reward_sum, episodes), _ = jax.lax.scan(body, carry, None, length=num_steps)
+        return state, obs_sum + consume(obs), reward_sum, episodes
 
     return venv, rollout
 
@@ -151,8 +125,8 @@ class JaxRunner:
     """One compiled ``VectorEnv`` rollout of ``num_steps`` steps; ``run()`` times one call, the env
     state carrying over from call to call."""
 
-    def __init__(self, env, params, num_envs: int, num_steps: int, seed: int = 0):
-        venv, rollout = make_vector_rollout(env, params, num_envs, num_steps)
+    def __init__(self, env, params, num_envs: int, num_steps: int, seed: int = 0, chunk: int | None = None):
+        venv, rollout = make_vector_rollout(env, params, num_envs, num_steps, chunk)
         _, self.state = jax.block_until_ready(jax.jit(venv.initial)(jax.random.key(seed), params))
         t0 = time.perf_counter()
         self.compiled = jax.jit(rollout, donate_argnums=1).lower(jax.random.key(0), self.state).compile()
@@ -168,17 +142,11 @@ class JaxRunner:
         self.calls += 1
         return jax.block_until_ready(self.compiled(key, self.state))
 
-    def warm_up(self):
-        t0 = time.perf_counter()
-        self.state, *_ = self._call()
-        self.first_s = time.perf_counter() - t0
-
     def run(self):
-        r = timed(self._call)
-        self.state, obs_sum, _, eps = r[3]
+        self.state, obs_sum, _, eps = self._call()
         self.episodes += int(eps)
         self.checksum = (self.checksum + int(obs_sum)) & 0xFFFFFFFF
-        return r
+        return self.steps
 
     def close(self):
         self.state = self.compiled = None
@@ -230,14 +198,11 @@ class EnvPoolRunner:
             episodes += int(np.count_nonzero(terminated | truncated))
         return episodes, int(obs[:, -1].sum())  # obs is host memory already: touch the newest frames
 
-    def warm_up(self):
-        self._loop(self.rng.integers(0, self.n_act, size=(self.num_steps, self.num_envs), dtype=np.int32))
-
     def run(self):
+        # Random actions cost EnvPool's side well under 1% of a step.
         actions = self.rng.integers(0, self.n_act, size=(self.num_steps, self.num_envs), dtype=np.int32)
-        r = timed(lambda: self._loop(actions))  # actions drawn outside the timed loop
-        self.episodes += r[3][0]
-        return r
+        self.episodes += self._loop(actions)[0]
+        return self.steps
 
     def close(self):
         self.env.close()
@@ -283,14 +248,10 @@ class GymRunner:
             episodes += int(np.count_nonzero(terminated | truncated))
         return episodes
 
-    def warm_up(self):
-        self._loop(self.rng.integers(0, self.n_act, size=(max(self.num_steps // 4, 1), self.num_envs)))
-
     def run(self):
         actions = self.rng.integers(0, self.n_act, size=(self.num_steps, self.num_envs))
-        r = timed(lambda: self._loop(actions))
-        self.episodes += r[3]
-        return r
+        self.episodes += self._loop(actions)
+        return self.steps
 
     def close(self):
         self.env.close()
@@ -303,7 +264,7 @@ class GymRunner:
 
 def _scan_harness(step, init, num_steps: int):
     """jit(``run(key, carry)``): ``num_steps`` iterations of ``carry, out = step(key_i, carry, i)``,
-    every output summed into a uint32 / float32 checksum."""
+    every output read whole (harness.consume)."""
 
     def run(key, carry):
         def body(c, i):
@@ -312,7 +273,7 @@ def _scan_harness(step, init, num_steps: int):
             carry, out = step(sub, carry, i)
             out = jax.lax.optimization_barrier(out)
             for leaf in jax.tree_util.tree_leaves(out):
-                acc = acc + checksum(leaf)
+                acc = acc + consume(leaf)
             return (key, carry, acc), None
 
         (key, carry, acc), _ = jax.lax.scan(body, (key, carry, jnp.uint32(0)), jnp.arange(num_steps))
@@ -339,9 +300,8 @@ def _time_component(step, init, num_envs: int, num_steps: int, repeats: int) -> 
 
 def profile_components(num_envs: int, num_steps: int, repeats: int):
     """Rows ``(name, description, result)``, per env-step in microseconds: the game logic alone, the
-    full VectorEnv step, and one reset of all N envs (the branch the auto-reset takes when any env is
-    done). Rendering and the resize timed alone, outside the pipeline, came out 5-10x slower than
-    inside it (XLA fuses them differently), so their cost is taken from the trace instead."""
+    full VectorEnv step (building the reset table, once per run, is printed). The
+    observation's parts are taken from the trace, where they are fused as in the pipeline."""
     dqn, params = jaxpong.make("PongDQN-v0")
     stack_env = dqn  # FrameStackObservation
     shaping = stack_env.env  # RewardShaping
@@ -387,13 +347,15 @@ def profile_components(num_envs: int, num_steps: int, repeats: int):
     rows.append(("VectorEnv(PongDQN).transition", "+ same-step auto-reset (headline pipeline)",
                  _time_component(vector_step, vstate, n, num_steps, repeats)))
 
-    def reset_all(key, st, i):
-        obs, _ = venv._reset_all(key, params)
-        return st, obs
-
-    rows.append(("VectorEnv._reset_all", "one reset of all N envs (1..30 no-ops), under the "
-                 "cond taken on any done", _time_component(reset_all, jnp.int32(0), n,
-                                                          max(num_steps // 8, 4), repeats)))
+    table_fn = jax.jit(dqn.reset_table)
+    t0 = time.perf_counter()
+    jax.block_until_ready(table_fn(params))
+    compile_and_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(table_fn(params))
+    build = time.perf_counter() - t0
+    print(f"PongDQN-v0 reset_table (all 30 no-op resets, built once per run by VectorEnv.initial): "
+          f"{build * 1e3:.1f} ms, {compile_and_build:.2f} s with its compile")
     return rows
 
 
@@ -431,14 +393,12 @@ def _hlo_sources(hlo_text: str) -> dict:
 
 
 TRACE_CATEGORIES = (  # (category, substrings of the op's source), first match wins
-    ("loop/cond thunks (frame-skip scan, no-op loop, reset cond)", ("while (", "cond (")),
-    ("resize, horizontal pass (AreaResize)", ("AreaResize",)),
-    ("resize vertical pass + frame stack (one fusion)", ("FrameStackObservation",)),
-    ("render grayscale (+ the frame-skip loop's selects)", ("render.py", "transition.<locals>.frame")),
-    ("max-pool", ("max (wrappers.py",)),
-    ("benchmark's obs checksum", ("env_throughput.py:1",)),
-    ("auto-reset, state selects (vector.py, core.py)", ("vector.py", "core.py")),
-    ("game logic (game.py, env.py, shaping)", ("game.py", "env.py", "shaping.py", "AtariEnv")),
+    ("loop/cond thunks (frame-skip scan, reset loop)", ("while (", "cond (")),
+    ("sparse resize: windows drawn and resized (pooled.py, resize.py)", ("pooled.py", "resize.py", "render.py")),
+    ("frame stack", ("FrameStackObservation",)),
+    ("benchmark's obs consumer", ("harness.py",)),
+    ("auto-reset from the table, state selects (vector.py, core.py, tree.py)", ("vector.py", "core.py", "tree.py")),
+    ("game logic (game.py, env.py, shaping, frame-skip selects)", ("game.py", "env.py", "shaping.py", "wrappers.py")),
 )
 
 
@@ -519,6 +479,8 @@ def main(argv=None):
     ap.add_argument("--gym-async", action="store_true", help="also gymnasium AsyncVectorEnv")
     ap.add_argument("--profile-num-envs", type=int, default=256, help="N of the component breakdown (default 256)")
     ap.add_argument("--profile-steps", type=int, default=64, help="steps per call in the breakdown (default 64)")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="also time PongDQN-v0 with VectorEnv(chunk=...) where N is larger")
     ap.add_argument("--no-jax", action="store_true")
     ap.add_argument("--no-envpool", action="store_true")
     ap.add_argument("--no-gym", action="store_true")
@@ -600,23 +562,21 @@ def main(argv=None):
                     continue
                 t = args.steps or default_steps(n, args.total_steps)
                 runners.append((f"jaxpong {name}", JaxRunner(env, params, n, t)))
-        for _, r in runners:
-            r.warm_up()
-        runs = {name: [] for name, _ in runners}
-        for _ in range(args.repeats):
-            for name, r in runners:
-                runs[name].append(r.run())
-        results = {name: summarize(r.steps, runs[name]) for name, r in runners}
-        ep = next((results[name]["sps_best"] for name, _ in runners if name.startswith("EnvPool")), None)
+                if name == "PongDQN-v0" and args.chunk and n > args.chunk:
+                    runners.append((f"jaxpong {name} chunk {args.chunk}",
+                                    JaxRunner(env, params, n, t, chunk=args.chunk)))
+        runs = interleave({name: r.run for name, r in runners}, args.repeats, report=None)
+        results = {name: summary(runs[name]) for name, _ in runners}
+        ep = next((results[name]["best"] for name, _ in runners if name.startswith("EnvPool")), None)
         if n == REFERENCE_N:
             ref8 = ep
         for name, r in runners:
             x = results[name]
             compile_s = f"{r.compile_s:>9.2f}" if hasattr(r, "compile_s") else f"{'-':>9}"
-            print(f"{name:<26} | {n:>5} | {r.steps_per_env:>9} | {x['sps_best']:>9.0f} | {x['sps_median']:>9.0f} | "
-                  f"{FRAMES_PER_STEP * x['sps_best']:>9.0f} | {_ratio(x['sps_best'], ep)} | "
-                  f"{_ratio(x['sps_best'], ref8)} | {_ratio(x['sps_best'], BRIEF_ENVPOOL_REFERENCE)} | "
-                  f"{compile_s} | {x['own_cores']:>5.2f} | {x['other_cores']:>5.2f} | {r.episodes:>8}", flush=True)
+            print(f"{name:<26} | {n:>5} | {r.steps_per_env:>9} | {x['best']:>9.0f} | {x['median']:>9.0f} | "
+                  f"{FRAMES_PER_STEP * x['best']:>9.0f} | {_ratio(x['best'], ep)} | "
+                  f"{_ratio(x['best'], ref8)} | {_ratio(x['best'], BRIEF_ENVPOOL_REFERENCE)} | "
+                  f"{compile_s} | {x['cores']:>5.2f} | {x['other']:>5.2f} | {r.episodes:>8}", flush=True)
             r.close()
 
     # ---- profile -------------------------------------------------------------------------------

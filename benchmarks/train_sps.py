@@ -83,7 +83,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine import LoadClock, cpu_model  # noqa: E402
+import harness  # noqa: E402
+from machine import cpu_model  # noqa: E402
 from update_step import CanonicalConvQNetwork, make_torch_dqn  # noqa: E402
 
 import train.loop as train_loop  # noqa: E402
@@ -223,15 +224,14 @@ class CleanRLVariant:
         return self.train_every * 4 * self.n, updates
 
 
-def time_block(variant, block_s):
-    clock, steps, updates = LoadClock(), 0, 0
-    while True:
-        s, u = variant.chunk()
-        steps, updates = steps + s, updates + u
-        if time.perf_counter() - clock.t0 >= block_s:
-            break
-    wall, own, other = clock.read()
-    return {"sps": steps / wall, "steps": steps, "updates": updates, "own": own, "other": other}
+def timed_chunks(variant, updates: dict):
+    """The variant as a harness system: one chunk, returning its agent steps (updates tallied)."""
+    def call():
+        steps, made = variant.chunk()
+        updates[variant.name] = updates.get(variant.name, 0) + made
+        return steps
+
+    return call
 
 
 def run_setting(args, train_every, envs, num_actions):
@@ -257,10 +257,14 @@ def run_setting(args, train_every, envs, num_actions):
         variants.append(v)
         variants.append(CleanRLVariant("cleanrl no-update", envs, num_actions, train_every, args.buffer_size,
                                        args.prefill, 1, do_updates=False))
-    results = {v.name: [] for v in variants}
+    results = {}
     for r in range(args.rounds):
-        for v in variants:
-            results[v.name].append(time_block(v, args.block_s))
+        updates = {}
+        round_samples = harness.interleave({v.name: timed_chunks(v, updates) for v in variants}, 1,
+                                           block_s=args.block_s, warm_up=False, report=None)
+        for name, (x,) in round_samples.items():
+            results.setdefault(name, []).append({"sps": x.rate, "steps": x.units, "updates": updates.get(name, 0),
+                                                 "own": x.cores, "other": x.other})
         print(f"  round {r + 1}/{args.rounds}: " + "  ".join(f"{n} {res[-1]['sps']:.0f}" for n, res in results.items()), flush=True)
     torch_names = [v.name for v in variants if v.name.startswith("cleanrl-torch")]
     ref = [max(results[n][r]["sps"] for n in torch_names) for r in range(args.rounds)]

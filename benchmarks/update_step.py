@@ -125,7 +125,8 @@ from train.network import NatureQNetwork  # noqa: E402
 from train.update import make_optimizer, make_update  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from machine import LoadClock, cpu_model  # noqa: E402
+import harness  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 NUM_ACTIONS = 3
 LR, ADAM_EPS, MAX_GRAD_NORM, HUBER, GAMMA, N_STEP = 1e-4, 1.5e-4, 10.0, 1.0, 0.99, 3
@@ -472,18 +473,16 @@ class TorchVariant:
         return self.update(b["obs"], b["next_obs"], b["actions"], b["returns"], b["discounts"])
 
 
-def time_block(variant, block_s):
-    """(seconds per update, own cores, other cores) over at least one call and about block_s."""
-    if hasattr(variant, "prepare"):
-        variant.prepare()
-    clock, calls = LoadClock(), 0
-    while True:
+def timed_updates(variant):
+    """The variant as a harness system: one call, returning the updates it made (its thread setting
+    applied first, as another variant of the round may have changed it)."""
+    def call():
+        if hasattr(variant, "prepare"):
+            variant.prepare()
         variant.call()
-        calls += 1
-        if time.perf_counter() - clock.t0 >= block_s:
-            break
-    wall, own, other = clock.read()
-    return wall / (calls * variant.k), own, other
+        return variant.k
+
+    return call
 
 
 def check_canonical_conv():
@@ -523,11 +522,10 @@ def run_benchmark(args) -> dict:
             continue
         variants.append(v)
         print(f"  {name:16s} compile {v.compile_s:7.2f} s   first call {v.first_call_s * 1e3:9.1f} ms", flush=True)
-    results = {v.name: [] for v in variants}
-    for r in range(args.rounds):
-        for v in variants:
-            results[v.name].append(time_block(v, args.block_s))
-        print(f"  round {r + 1}/{args.rounds}: " + "  ".join(f"{n} {res[-1][0] * 1e3:.1f}" for n, res in results.items()), flush=True)
+    samples = harness.interleave({v.name: timed_updates(v) for v in variants}, args.rounds, block_s=args.block_s,
+                                 warm_up=False, unit_format="{:.1f}/s")
+    # (seconds per update, own cores, other cores) per round
+    results = {name: [(x.wall / x.units, x.cores, x.other) for x in rounds] for name, rounds in samples.items()}
 
     # The torch reference per round: eager f32 NCHW, the faster of nproc threads ('torch') and one
     # thread ('torch-1t') in that round (on a loaded machine OpenMP threads that lose their core stall).

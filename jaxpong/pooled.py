@@ -75,6 +75,58 @@ def pooled_pixels(pooled: PooledFrames, r, c, grayscale: bool = True, digits: bo
     return jnp.where(valid, each, jnp.uint8(0)).max(axis=0)
 
 
+def _row_class(r: int) -> str:
+    """What a frame row can hold, whatever the state: the walls are one colour (the ball is drawn in
+    it, the paddles only in the playfield), rows 21-23 only background, row 0 the HMOVE blank."""
+    if render.TOP_WALL[0] <= r <= render.TOP_WALL[1] or render.BOTTOM_WALL[0] <= r <= render.BOTTOM_WALL[1]:
+        return "wall"
+    if render.SCORE_ROWS[1] < r < render.BALL_FIRST_ROW:
+        return "blank"
+    if r == 0:
+        return "hmove"
+    if render.SCORE_ROWS[0] <= r <= render.SCORE_ROWS[1]:
+        return "score"
+    return "any"
+
+
+def fixed_pixels(pooled: PooledFrames, rows: np.ndarray, cols: np.ndarray):
+    """Buffer 0's grayscale pixels on a static grid of consecutive absolute ``rows`` x consecutive
+    ``cols``, each run of rows
+    drawn by the cheapest rule that holds for it (``_row_class``): a wall or blank row is one level,
+    the score rows only glyphs on background, the playfield the full ``render.pixels``."""
+    colours = _slot_colours(pooled, 3)  # (SLOTS, 5)
+    level = lambda role: jnp.where(pooled.valid, colours[:, role], jnp.uint8(0)).max()  # noqa: E731
+    c = jnp.arange(int(cols[0]), int(cols[-1]) + 1, dtype=jnp.int32)[None, :]  # a contiguous run
+    pieces, start = [], 0
+    classes = [_row_class(int(r)) for r in rows]
+    while start < len(rows):
+        end = start + 1
+        while end < len(rows) and classes[end] == classes[start]:
+            end += 1
+        kind, n = classes[start], end - start
+        if kind == "wall":
+            piece = jnp.full((n, len(cols)), level(render.WHITE), jnp.uint8)
+        elif kind == "blank":
+            piece = jnp.full((n, len(cols)), level(render.BG), jnp.uint8)
+        elif kind == "hmove":
+            piece = jnp.where(c < 8, level(render.BLACK), level(render.BG)).astype(jnp.uint8)
+        else:
+            r = jnp.arange(int(rows[start]), int(rows[end - 1]) + 1, dtype=jnp.int32)[:, None]
+            if kind == "score":
+                def each(state, col):
+                    lit = render._digits_lit(state, r, c)
+                    side = jnp.where(c < render.WIDTH // 2, col[render.ENEMY], col[render.PLAYER])
+                    return jnp.where(lit, side, col[render.BG])
+            else:
+                def each(state, col):
+                    return render.pixels(state, col, r, c, digits=False)
+            values = jax.vmap(each)(pooled.states, colours)
+            piece = jnp.where(pooled.valid[:, None, None], values, jnp.uint8(0)).max(axis=0)
+        pieces.append(piece)
+        start = end
+    return pieces[0] if len(pieces) == 1 else jnp.concatenate(pieces, axis=0)
+
+
 def pooled_frame(pooled: PooledFrames, crop, grayscale: bool = True):
     """Buffer 0 itself, the crop's rows and columns: what gymnasium resizes."""
     top, bottom, left, right = crop
@@ -88,7 +140,8 @@ def pooled_frame(pooled: PooledFrames, crop, grayscale: bool = True):
 # background: the HMOVE blank, the score digits, the walls, the power-on ball, the paddle columns.
 _FIXED = (
     (0, 0, 0, 7),
-    (render.SCORE_ROWS[0], render.SCORE_ROWS[1], render.DIGIT_COLS[0], render.DIGIT_COLS[-1] + 11),
+    (render.SCORE_ROWS[0], render.SCORE_ROWS[1], render.DIGIT_COLS[0], render.DIGIT_COLS[1] + 11),  # enemy's
+    (render.SCORE_ROWS[0], render.SCORE_ROWS[1], render.DIGIT_COLS[2], render.DIGIT_COLS[3] + 11),  # player's
     render.TOP_WALL + (0, render.WIDTH - 1),
     render.BOTTOM_WALL + (0, render.WIDTH - 1),
     render.STALE_BALL[0] + render.STALE_BALL[1],
@@ -147,9 +200,9 @@ class SparseObservation:
             out = jnp.asarray(self.uniform)[background]
 
         for (rs0, rlen, rrel, rw), (cs0, clen, crel, cw), (d0, e0) in self.fixed:
-            r = jnp.arange(top + rs0, top + rs0 + rlen, dtype=jnp.int32)[:, None]
-            c = jnp.arange(left + cs0, left + cs0 + clen, dtype=jnp.int32)[None, :]
-            src = pooled_pixels(pooled, r, c, digits=top + rs0 <= render.SCORE_ROWS[1]).astype(jnp.float32)
+            rows = np.arange(top + rs0, top + rs0 + rlen)
+            cols = np.arange(left + cs0, left + cs0 + clen)
+            src = fixed_pixels(pooled, rows, cols).astype(jnp.float32)
             part = resize_window(src, rrel, rw, crel, cw, limit)
             out = out.at[d0 : d0 + part.shape[0], e0 : e0 + part.shape[1]].set(part)
 

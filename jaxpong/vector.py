@@ -127,13 +127,14 @@ class VectorEnv:
         return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.local_envs, jnp.int32), table)
 
     def _reset_from_table(self, key, table, done, obs, env_state):
-        """Copy each ended env's reset row in, one env at a time: the work is the envs that ended."""
-        rows = jax.vmap(self.env.reset_row)(self._env_keys(key))
+        """Copy each ended env's reset row in, one env at a time: the work is the envs that ended
+        (their keys too: env i's key is drawn only when it ended, as ``initial`` would draw it)."""
 
         def one(carry):
             obs, env_state, left = carry
             i = jnp.argmax(left)
-            fresh_obs, fresh_state = jax.tree_util.tree_map(lambda t: t[rows[i]], table)
+            row = self.env.reset_row(self._env_keys(key)[i])
+            fresh_obs, fresh_state = jax.tree_util.tree_map(lambda t: t[row], table)
             put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, i, 0)
             return put(obs, fresh_obs), jax.tree_util.tree_map(put, env_state, fresh_state), left.at[i].set(False)
 
