@@ -10,6 +10,7 @@ from the same geometry, so game logic never needs a rendered image.
 
 from __future__ import annotations
 
+import functools
 from importlib import resources
 
 import jax
@@ -215,6 +216,83 @@ def _draw(state: EnvState, colours, rows):
     return bands[0] if len(bands) == 1 else jnp.concatenate(bands, axis=0)
 
 
+def _stamp(image, lo, top, height, col, width, colour, lit):
+    """Paint ``colour`` where ``lit(row, col)`` in a ``height`` x ``width`` window whose top-left pixel
+    is at absolute ``(top, col)`` (both may be traced), on an image of rows ``lo..``. The window is
+    clamped into the image, which moves it but never cuts the part of the sprite on the image."""
+    h = min(height, image.shape[0])
+    start = jnp.clip(top - lo, 0, image.shape[0] - h)
+    r = lo + start + jnp.arange(h)[:, None]
+    c = col + jnp.arange(width)[None, :]
+    index = (start, col) + (0,) * (image.ndim - 2)
+    window = jax.lax.dynamic_slice(image, index, (h, width) + image.shape[2:])
+    mask = jnp.broadcast_to(lit(r, c), (h, width)).reshape((h, width) + (1,) * (image.ndim - 2))
+    return jax.lax.dynamic_update_slice(image, jnp.where(mask, colour, window), index)
+
+
+def _draw_stamped(state: EnvState, colours, rows):
+    """One frame's rows ``rows[0]..rows[1]-1`` in ``colours`` ((5,) or (5, 3)): the static picture
+    (one colour per row) broadcast, then each sprite stamped into a small window in the TIA's
+    priority order. On a single frame this writes each pixel about once; under ``vmap`` the windows
+    become scatters, which XLA:CPU runs slowly, so batches take ``_draw`` instead."""
+    lo, hi = rows
+    extra = (1,) * (colours.ndim - 1)
+    r = np.arange(lo, hi)
+    wall = ((r >= TOP_WALL[0]) & (r <= TOP_WALL[1])) | ((r >= BOTTOM_WALL[0]) & (r <= BOTTOM_WALL[1]))
+    image = jnp.where(jnp.asarray(wall).reshape((-1, 1) + extra), colours[WHITE], colours[BG])
+    image = jnp.broadcast_to(image, (hi - lo, WIDTH) + colours.shape[1:])
+    for top, cols, role in ((enemy_top_row(state.enemy_y), ENEMY_COLS, ENEMY),
+                            (player_top_row(state.player_y), PLAYER_COLS, PLAYER)):
+        lit = lambda r, c, top=top: _in_span(r, *PLAYFIELD) & _in_span(r, top, top + PADDLE_HEIGHT - 1)
+        image = _stamp(image, lo, top, PADDLE_HEIGHT, cols[0], cols[1] - cols[0] + 1, colours[role], lit)
+    d_lo, d_hi = max(lo, SCORE_ROWS[0]), min(hi, SCORE_ROWS[1] + 1)
+    if d_lo < d_hi:
+        glyphs = _score_glyphs(state)[:, d_lo - SCORE_ROWS[0] : d_hi - SCORE_ROWS[0]]
+        for slot, c0 in enumerate(DIGIT_COLS):
+            colour = colours[ENEMY] if c0 < WIDTH // 2 else colours[PLAYER]
+            span = (slice(d_lo - lo, d_hi - lo), slice(c0, c0 + 12))
+            image = image.at[span].set(jnp.where(glyphs[slot].reshape(glyphs.shape[1:] + extra), colour, image[span]))
+    bcols, tops, bottoms, visible = ball_rows(state)
+    shown = visible & ~state.stale_ball
+    for k in range(2):
+        lit = lambda r, c, k=k: shown & (r >= BALL_FIRST_ROW) & _in_span(r, tops[k], bottoms[k])
+        image = _stamp(image, lo, state.ball_y - 15, 5, bcols[k], 1, colours[WHITE], lit)
+    (s0, s1), (c0, c1) = STALE_BALL
+    lit = lambda r, c: jnp.broadcast_to(state.stale_ball, r.shape) & _in_span(r, s0, s1)
+    image = _stamp(image, lo, s0, s1 - s0 + 1, c0, c1 - c0 + 1, colours[WHITE], lit)
+    if lo == 0:
+        image = image.at[0, :8].set(colours[BLACK])
+    return image
+
+
+@functools.lru_cache(maxsize=None)
+def _frame_function(rows: tuple[int, int], rgb: bool):
+    """``draw(state)`` for one frame, with a batching rule: a single frame is stamped
+    (``_draw_stamped``), a batch is drawn in one pass per frame (``_draw``). Both are exact, and each
+    is the fast one on XLA:CPU for its case (``benchmarks/README.md``)."""
+    channels = [0, 1, 2] if rgb else 3
+
+    def one_pass(state):
+        colours = role_palette(state, channels)
+        if rgb:
+            return unpack_rgb(_draw(state, packed_rgb(colours), rows))
+        return _draw(state, colours, rows)
+
+    @jax.custom_batching.custom_vmap
+    def draw(state):
+        return _draw_stamped(state, role_palette(state, channels), rows)
+
+    @draw.def_vmap
+    def _batched(axis_size, in_batched, state):
+        (batched,) = in_batched
+        state = jax.tree_util.tree_map(
+            lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), state, batched
+        )
+        return jax.vmap(one_pass)(state), True
+
+    return draw
+
+
 def packed_rgb(colours):
     """(5,) uint32: each role's (R, G, B) packed little-endian, so an RGB frame is drawn as one
     4-byte word per pixel (what the CPU's vector units handle well) and unpacked at the end."""
@@ -237,13 +315,13 @@ def role_palette(state: EnvState, channels):
 def render(state: EnvState, rows: tuple[int, int] = (0, HEIGHT)):
     """uint8[210, 160, 3]: the RGB frame ALE's ``getScreenRGB()`` shows for ``state`` (only rows
     ``rows[0]..rows[1]-1`` of it when a crop needs no more)."""
-    return unpack_rgb(_draw(state, packed_rgb(role_palette(state, [0, 1, 2])), _check_rows(rows)))
+    return _frame_function(_check_rows(rows), True)(state)
 
 
 def render_grayscale(state: EnvState, rows: tuple[int, int] = (0, HEIGHT)):
     """uint8[210, 160]: ALE's ``getScreenGrayscale()`` for ``state``, drawn without an RGB detour
     (only rows ``rows[0]..rows[1]-1`` of it when a crop needs no more)."""
-    return _draw(state, role_palette(state, 3), _check_rows(rows))
+    return _frame_function(_check_rows(rows), False)(state)
 
 
 def _check_rows(rows):

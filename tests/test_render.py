@@ -186,3 +186,17 @@ def test_sprite_renderer_equals_the_full_frame_mask_composite_on_random_states()
         got = np.asarray(jax.jit(jax.vmap(ours))(batch))
         expected = np.asarray(jax.jit(jax.vmap(lambda s: reference_render.render_masks(s, channels)))(batch))
         np.testing.assert_array_equal(got, expected)
+
+
+def test_a_single_frame_is_stamped_exactly_as_a_batch_is_drawn():
+    """One frame (no vmap) takes the stamped path, a batch the one-pass path: the same pixels."""
+    batch = _random_states(1, 64)
+    one_rgb, one_gray = jax.jit(jrender.render), jax.jit(lambda s: jrender.render_grayscale(s, (34, 194)))
+    many_rgb = np.asarray(jax.jit(jax.vmap(jrender.render))(batch))
+    many_gray = np.asarray(jax.jit(jax.vmap(lambda s: jrender.render_grayscale(s, (34, 194))))(batch))
+    for i in range(64):
+        state = jax.tree_util.tree_map(lambda x: x[i], batch)
+        np.testing.assert_array_equal(np.asarray(one_rgb(state)), many_rgb[i])
+        np.testing.assert_array_equal(np.asarray(one_gray(state)), many_gray[i])
+    expected = np.asarray(jax.jit(jax.vmap(lambda s: reference_render.render_masks(s, [0, 1, 2])))(batch))
+    np.testing.assert_array_equal(many_rgb, expected)
