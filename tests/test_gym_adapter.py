@@ -333,6 +333,25 @@ def test_bad_id_or_keyword_is_a_clear_error():
         gym.make("jaxpong/Pong-v9")
 
 
+def test_first_env_switches_jax_to_inline_dispatch_unless_the_user_chose():
+    """Asynchronous CPU dispatch makes each small step program several times slower; the first env
+    built turns it off while JAX has not started, and leaves a user's explicit choice alone."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym, env.gym; from jax._src import xla_bridge as xb; "
+            "gym.make('jaxpong/PongNoFrameskip-v4'); print(xb._CPU_ENABLE_ASYNC_DISPATCH.value)")
+    for chosen, expected in ((None, "False"), ("1", "True")):
+        environ = {k: v for k, v in os.environ.items() if k != "JAX_CPU_ENABLE_ASYNC_DISPATCH"}
+        if chosen is not None:
+            environ["JAX_CPU_ENABLE_ASYNC_DISPATCH"] = chosen
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environ,
+                             cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))), timeout=120)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.split()[-1] == expected, (chosen, out.stdout)
+
+
 def test_registration_is_idempotent_and_module_syntax_works():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
