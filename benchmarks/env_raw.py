@@ -19,9 +19,9 @@ loop are timed in ``--repeats`` interleaved rounds (``harness.interleave``). fra
 round, the median beside it; ``x ALE`` is the median over rounds of jaxpong / gymnasium ALE in the
 same round.
 
-    PYTHONPATH=benchmarks python benchmarks/env_raw.py            # full run
-    PYTHONPATH=benchmarks python benchmarks/env_raw.py --quick    # smoke run, N = 1, 64
-    PYTHONPATH=benchmarks python benchmarks/env_raw.py --num-envs 1 256 --frames 512
+    PYTHONPATH=. python benchmarks/env_raw.py            # full run
+    PYTHONPATH=. python benchmarks/env_raw.py --quick    # smoke run, N = 1, 64
+    PYTHONPATH=. python benchmarks/env_raw.py --num-envs 1 256 --frames 512
 """
 
 from __future__ import annotations
