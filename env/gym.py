@@ -22,8 +22,8 @@ ale-py). What such clients rely on, and how it is honoured:
 - ALE's ``info``: ``lives``, ``episode_frame_number``, ``frame_number`` (frames emulated since the last
   seeded reset, as ALE counts them), ``seeds`` after a seeded reset, as Python ints; after them
   jaxpong's own step info (scores, ball, sticky decisions, ``raw_reward``, ...).
-- ``JaxPongVectorEnv`` (``gymnasium.make_vec``): every copy in one jitted ``vmap``; env ``i`` of
-  ``reset(seed=s)`` plays what ``JaxPongEnv`` plays after ``reset(seed=s + i)``, and the step and
+- ``JaxPongVectorEnv`` (``gymnasium.make_vec``): all copies advanced in one jitted ``vmap``; env
+  ``i`` of ``reset(seed=s)`` plays what ``JaxPongEnv`` plays after ``reset(seed=s + i)``; the step and
   reset infos, masks, ``final_obs`` / ``final_info`` are exactly those of gymnasium's
   ``SyncVectorEnv`` over ``JaxPongEnv`` with ``autoreset_mode=SAME_STEP``; no ``episode`` key of its
   own, so gymnasium's ``RecordEpisodeStatistics`` wraps it with its defaults.
