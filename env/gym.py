@@ -76,8 +76,9 @@ def _inline_cpu_dispatch():
 
     Measured here (a jitted frame of game logic, 4 processes each way): 91-95 us a call with
     asynchronous dispatch, 26-31 us inline. Asynchronous dispatch lets the caller run ahead of the
-    device; a gymnasium step needs its result before it can return, so it buys nothing. The flag is read when JAX starts its CPU backend, so it is set
-    only if that has not happened yet and the user has not chosen (``JAX_CPU_ENABLE_ASYNC_DISPATCH``).
+    device; a gymnasium step needs its result before it can return, so it buys nothing. The flag is
+    read when JAX starts its CPU backend, so it is set only if that has not happened yet and the user
+    has not chosen (``JAX_CPU_ENABLE_ASYNC_DISPATCH``).
     """
     from jax._src import xla_bridge
 

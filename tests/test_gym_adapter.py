@@ -145,8 +145,9 @@ def test_np_random_and_game_seeds_as_ale(pong, seed):
         _, ours = pong.reset(seed=reset_seed)
         assert ours == theirs  # lives, frame numbers and, after a seeded reset, ale-py's seeds
         assert pong.unwrapped.np_random_seed == ale.unwrapped.np_random_seed
-        assert pong.unwrapped.np_random.integers(1, 31, 20).tolist() == ale.unwrapped.np_random.integers(1, 31, 20).tolist()
-        assert pong.unwrapped.np_random.random() == ale.unwrapped.np_random.random()
+        ours_rng, ale_rng = pong.unwrapped.np_random, ale.unwrapped.np_random
+        assert ours_rng.integers(1, 31, 20).tolist() == ale_rng.integers(1, 31, 20).tolist()
+        assert ours_rng.random() == ale_rng.random()
     ale.close()
 
 
