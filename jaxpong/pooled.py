@@ -62,17 +62,12 @@ def _slot_colours(pooled: PooledFrames, channels):
     return jax.vmap(lambda s: render.role_palette(s, channels))(pooled.states)
 
 
-def pooled_pixels(pooled: PooledFrames, r, c, grayscale: bool = True, digits: bool = True):
-    """Buffer 0's pixels at absolute rows ``r`` (h, 1) and columns ``c`` (1, w): the maximum over its
-    frames (uint8[h, w], or uint8[h, w, 3] in RGB)."""
-    if grayscale:
-        colours = _slot_colours(pooled, 3)
-        each = jax.vmap(lambda s, col: render.pixels(s, col, r, c, digits))(pooled.states, colours)
-    else:
-        colours = jax.vmap(render.packed_rgb)(_slot_colours(pooled, [0, 1, 2]))
-        each = render.unpack_rgb(jax.vmap(lambda s, col: render.pixels(s, col, r, c, digits))(pooled.states, colours))
-    valid = pooled.valid.reshape((SLOTS,) + (1,) * (each.ndim - 1))
-    return jnp.where(valid, each, jnp.uint8(0)).max(axis=0)
+def pooled_pixels(pooled: PooledFrames, r, c, digits: bool = True):
+    """Buffer 0's grayscale pixels at absolute rows ``r`` (h, 1) and columns ``c`` (1, w): the
+    maximum over its frames, uint8[h, w]."""
+    colours = _slot_colours(pooled, 3)
+    each = jax.vmap(lambda s, col: render.pixels(s, col, r, c, digits))(pooled.states, colours)
+    return jnp.where(pooled.valid[:, None, None], each, jnp.uint8(0)).max(axis=0)
 
 
 def _row_class(r: int) -> str:

@@ -204,7 +204,8 @@ def _digits_lit(state: EnvState, r, c):
 
 def _draw(state: EnvState, colours, rows):
     """Rows ``rows[0]..rows[1]-1`` of the frame, full width, in ``colours``, in one pass over the
-    pixels. The score rows are a band of their own, so only they pay for the glyph lookups."""
+    pixels (for batches of grayscale frames). The score rows are a band of their own, so only they
+    pay for the glyph lookups."""
     lo, hi = rows
     c = jnp.arange(WIDTH, dtype=jnp.int32)[None, :]
     split = min(max(lo, SCORE_ROWS[1] + 1), hi)
@@ -234,7 +235,7 @@ def _draw_stamped(state: EnvState, colours, rows):
     """One frame's rows ``rows[0]..rows[1]-1`` in ``colours`` ((5,) or (5, 3)): the static picture
     (one colour per row) broadcast, then each sprite stamped into a small window in the TIA's
     priority order. On a single frame this writes each pixel about once; under ``vmap`` the windows
-    become scatters, which XLA:CPU runs slowly, so batches take ``_draw`` instead."""
+    become scatters, which XLA:CPU runs slowly (see ``_frame_function``)."""
     lo, hi = rows
     extra = (1,) * (colours.ndim - 1)
     r = np.arange(lo, hi)
@@ -267,20 +268,22 @@ def _draw_stamped(state: EnvState, colours, rows):
 
 @functools.lru_cache(maxsize=None)
 def _frame_function(rows: tuple[int, int], rgb: bool):
-    """``draw(state)`` for one frame, with a batching rule: a single frame is stamped
-    (``_draw_stamped``), a batch is drawn in one pass per frame (``_draw``). Both are exact, and each
-    is the fast one on XLA:CPU for its case (``benchmarks/README.md``)."""
+    """``draw(state)`` for one frame, with a batching rule. A single frame is stamped
+    (``_draw_stamped``). A batch of grayscale frames is drawn in one pass per frame (``_draw``); a
+    batch of RGB frames is stamped frame by frame (``lax.map``), because XLA:CPU writes the one-pass
+    fusion's three interleaved channels at ~1-2 GB/s (measured: 2.5x the frames/s at N = 64). Every
+    path is exact (``tests/test_render.py``)."""
     channels = [0, 1, 2] if rgb else 3
 
     def one_pass(state):
-        colours = role_palette(state, channels)
-        if rgb:
-            return unpack_rgb(_draw(state, packed_rgb(colours), rows))
-        return _draw(state, colours, rows)
+        return _draw(state, role_palette(state, channels), rows)
+
+    def _stamped(state):
+        return _draw_stamped(state, role_palette(state, channels), rows)
 
     @jax.custom_batching.custom_vmap
     def draw(state):
-        return _draw_stamped(state, role_palette(state, channels), rows)
+        return _stamped(state)
 
     @draw.def_vmap
     def _batched(axis_size, in_batched, state):
@@ -288,21 +291,11 @@ def _frame_function(rows: tuple[int, int], rgb: bool):
         state = jax.tree_util.tree_map(
             lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), state, batched
         )
+        if rgb:
+            return jax.lax.map(_stamped, state), True
         return jax.vmap(one_pass)(state), True
 
     return draw
-
-
-def packed_rgb(colours):
-    """(5,) uint32: each role's (R, G, B) packed little-endian, so an RGB frame is drawn as one
-    4-byte word per pixel (what the CPU's vector units handle well) and unpacked at the end."""
-    c = colours.astype(jnp.uint32)
-    return c[:, 0] | (c[:, 1] << 8) | (c[:, 2] << 16)
-
-
-def unpack_rgb(image):
-    """uint32[..., w] packed pixels -> uint8[..., w, 3]."""
-    return jax.lax.bitcast_convert_type(image, jnp.uint8)[..., :3]
 
 
 def role_palette(state: EnvState, channels):

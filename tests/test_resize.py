@@ -47,6 +47,9 @@ def test_pooled_pixels_are_the_maximum_of_the_frames():
     each = np.asarray(jax.jit(jax.vmap(jax.vmap(render.render_grayscale)))(pooled.states))
     expected = np.where(np.asarray(pooled.valid)[:, :, None, None], each, 0).max(axis=1)
     np.testing.assert_array_equal(frames, expected)
+    r, c = jnp.arange(20, 60)[:, None], jnp.arange(150, 160)[None, :]  # score, wall, ball wrap column
+    window = np.asarray(jax.jit(jax.vmap(lambda p: P.pooled_pixels(p, r, c)))(pooled))
+    np.testing.assert_array_equal(window, expected[:, 20:60, 150:160])
 
 
 def test_uniform_images_resize_to_their_level_as_opencv_does():
