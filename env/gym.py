@@ -314,10 +314,8 @@ class _Vector:
 
         self._reset, self._step = jax.jit(reset_some), jax.jit(step_all)
         self.keys_of = jax.jit(keys_of)
-        # The screens one at a time (lax.map), not vmapped: render.render stamps sprites for one
-        # frame but composes a batch in one pass over all pixels, which measured 41-49 us a frame at
-        # N = 8-256 against 22-26 us one at a time.
-        self.rgb = jax.jit(lambda vec, big: jax.lax.map(lambda carry: screen.render(fns._game(*carry)), (vec, big)))
+        # render.render decides how a batch is drawn (frame by frame, with sprite stamps).
+        self.rgb = jax.jit(jax.vmap(lambda vec, big: screen.render(fns._game(vec, big))))
         self._shapes = lambda keys, params: jax.eval_shape(reset, keys, *params)
 
     def reset(self, keys, mask, old, params):
