@@ -58,16 +58,26 @@ def union(pooled: PooledFrames, frame: EnvState, add) -> PooledFrames:
     return PooledFrames(states=states, valid=pooled.valid | put)
 
 
-def _slot_colours(pooled: PooledFrames, channels):
-    return jax.vmap(lambda s: render.role_palette(s, channels))(pooled.states)
+def _gray_palettes(pooled: PooledFrames):
+    """uint8[SLOTS, 5]: each pooled frame's grey level of every colour role."""
+    return jax.vmap(lambda s: render.role_palette(s, 3))(pooled.states)
+
+
+def _level(pooled: PooledFrames, role: int):
+    """Buffer 0's value where every pooled frame shows ``role``: the largest of their levels."""
+    return jnp.where(pooled.valid, _gray_palettes(pooled)[:, role], jnp.uint8(0)).max()
+
+
+def _max_over_frames(pooled: PooledFrames, draw):
+    """Buffer 0 from its frames: the maximum of ``draw(state, grey_palette)`` over the valid ones."""
+    each = jax.vmap(draw)(pooled.states, _gray_palettes(pooled))
+    valid = pooled.valid.reshape((SLOTS,) + (1,) * (each.ndim - 1))
+    return jnp.where(valid, each, jnp.uint8(0)).max(axis=0)
 
 
 def pooled_pixels(pooled: PooledFrames, r, c, digits: bool = True):
-    """Buffer 0's grayscale pixels at absolute rows ``r`` (h, 1) and columns ``c`` (1, w): the
-    maximum over its frames, uint8[h, w]."""
-    colours = _slot_colours(pooled, 3)
-    each = jax.vmap(lambda s, col: render.pixels(s, col, r, c, digits))(pooled.states, colours)
-    return jnp.where(pooled.valid[:, None, None], each, jnp.uint8(0)).max(axis=0)
+    """Buffer 0's grayscale pixels at absolute rows ``r`` (h, 1) and columns ``c`` (1, w), uint8[h, w]."""
+    return _max_over_frames(pooled, lambda s, palette: render.pixels(s, palette, r, c, digits))
 
 
 def _row_class(r: int) -> str:
@@ -86,12 +96,10 @@ def _row_class(r: int) -> str:
 
 def fixed_pixels(pooled: PooledFrames, rows: np.ndarray, cols: np.ndarray):
     """Buffer 0's grayscale pixels on a static grid of consecutive absolute ``rows`` x consecutive
-    ``cols``, each run of rows
-    drawn by the cheapest rule that holds for it (``_row_class``): a wall or blank row is one level,
-    the score rows only glyphs on background, the playfield the full ``render.pixels``."""
-    colours = _slot_colours(pooled, 3)  # (SLOTS, 5)
-    level = lambda role: jnp.where(pooled.valid, colours[:, role], jnp.uint8(0)).max()  # noqa: E731
-    c = jnp.arange(int(cols[0]), int(cols[-1]) + 1, dtype=jnp.int32)[None, :]  # a contiguous run
+    ``cols``, each run of rows drawn by the cheapest rule that holds for it (``_row_class``): a wall
+    or blank row is one level, the score rows only glyphs on background, the playfield the full
+    ``render.pixels``."""
+    c = jnp.arange(int(cols[0]), int(cols[-1]) + 1, dtype=jnp.int32)[None, :]
     pieces, start = [], 0
     classes = [_row_class(int(r)) for r in rows]
     while start < len(rows):
@@ -99,24 +107,21 @@ def fixed_pixels(pooled: PooledFrames, rows: np.ndarray, cols: np.ndarray):
         while end < len(rows) and classes[end] == classes[start]:
             end += 1
         kind, n = classes[start], end - start
+        r = jnp.arange(int(rows[start]), int(rows[end - 1]) + 1, dtype=jnp.int32)[:, None]
         if kind == "wall":
-            piece = jnp.full((n, len(cols)), level(render.WHITE), jnp.uint8)
+            piece = jnp.full((n, len(cols)), _level(pooled, render.WHITE), jnp.uint8)
         elif kind == "blank":
-            piece = jnp.full((n, len(cols)), level(render.BG), jnp.uint8)
+            piece = jnp.full((n, len(cols)), _level(pooled, render.BG), jnp.uint8)
         elif kind == "hmove":
-            piece = jnp.where(c < 8, level(render.BLACK), level(render.BG)).astype(jnp.uint8)
+            piece = jnp.where(c < 8, _level(pooled, render.BLACK), _level(pooled, render.BG)).astype(jnp.uint8)
+        elif kind == "score":
+            def score(state, palette):
+                side = jnp.where(c < render.WIDTH // 2, palette[render.ENEMY], palette[render.PLAYER])
+                return jnp.where(render._digits_lit(state, r, c), side, palette[render.BG])
+
+            piece = _max_over_frames(pooled, score)
         else:
-            r = jnp.arange(int(rows[start]), int(rows[end - 1]) + 1, dtype=jnp.int32)[:, None]
-            if kind == "score":
-                def each(state, col):
-                    lit = render._digits_lit(state, r, c)
-                    side = jnp.where(c < render.WIDTH // 2, col[render.ENEMY], col[render.PLAYER])
-                    return jnp.where(lit, side, col[render.BG])
-            else:
-                def each(state, col):
-                    return render.pixels(state, col, r, c, digits=False)
-            values = jax.vmap(each)(pooled.states, colours)
-            piece = jnp.where(pooled.valid[:, None, None], values, jnp.uint8(0)).max(axis=0)
+            piece = pooled_pixels(pooled, r, c, digits=False)
         pieces.append(piece)
         start = end
     return pieces[0] if len(pieces) == 1 else jnp.concatenate(pieces, axis=0)
@@ -126,9 +131,7 @@ def pooled_frame(pooled: PooledFrames, crop, grayscale: bool = True):
     """Buffer 0 itself, the crop's rows and columns: what gymnasium resizes."""
     top, bottom, left, right = crop
     draw = render.render_grayscale if grayscale else render.render
-    each = jax.vmap(lambda s: draw(s, (top, bottom))[:, left:right])(pooled.states)
-    valid = pooled.valid.reshape((SLOTS,) + (1,) * (each.ndim - 1))
-    return jnp.where(valid, each, jnp.uint8(0)).max(axis=0)
+    return _max_over_frames(pooled, lambda s, _: draw(s, (top, bottom))[:, left:right])
 
 
 # Absolute (first row, last row, first col, last col) of every fixed place that can differ from the
@@ -188,7 +191,7 @@ class SparseObservation:
         top, bottom, left, right = self.crop
         h, w = bottom - top, right - left
         oh, ow = self.out_shape
-        background = jnp.where(pooled.valid, _slot_colours(pooled, 3)[:, render.BG], jnp.uint8(0)).max()
+        background = _level(pooled, render.BG)
         if self.uniform is None:
             out = jnp.full(self.out_shape, background, jnp.uint8)
         else:

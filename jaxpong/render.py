@@ -1,8 +1,9 @@
 """What the TIA draws for a state: the frame, and the collisions that the next frame's logic reads.
 
-The picture is a handful of small sprites on a static background whose rows are each one colour,
-so a frame is one broadcast of the background plus a few window-sized stamps (paddles, ball, score
-digits): the work per frame is the bytes written, not a composite pass per colour. The one subtle part is the ball: the kernel changes the
+The picture is a few sprites on a static background whose rows are each one colour. A single
+frame is the background broadcast plus window-sized stamps (paddles, ball, score digits); a batch
+of grayscale frames is one pass in which each pixel tests a row span and a column span per sprite
+(``_frame_function`` says why each). The one subtle part is the ball: the kernel changes the
 ball's enable register mid-line, so on the right of the screen a ball column can start or end one row
 early depending on branch timing in the same kernel pass (``ball_rows``). Collisions are computed
 from the same geometry, so game logic never needs a rendered image.

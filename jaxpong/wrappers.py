@@ -215,8 +215,13 @@ class AtariPreprocessing(Environment):
         self.crop = _check_crop(crop)
         top, bottom, left, right = self.crop
         width, height = self.screen_size  # cv2 order: (width, height)
-        self._resize = AreaResize((bottom - top, right - left), (height, width))
-        self._sparse = pooled_lib.SparseObservation(self.crop, (height, width)) if grayscale_obs else None
+        # Grayscale observations are computed sparsely from the pooled frames' states; RGB ones by
+        # the full resize of the drawn pooled frame.
+        if grayscale_obs:
+            self._observe = pooled_lib.SparseObservation(self.crop, (height, width))
+        else:
+            resize = AreaResize((bottom - top, right - left), (height, width))
+            self._observe = lambda pooled, limit: resize(pooled_lib.pooled_frame(pooled, self.crop, False), limit)
         self.num_actions = env.num_actions
         self.action_names = env.action_names
         self.observation_shape = (height, width) + (() if grayscale_obs else (3,))
@@ -240,10 +245,7 @@ class AtariPreprocessing(Environment):
 
     def _observation(self, state: PreprocessingState):
         limit = opaque_inf(self.env.game_state(state.inner).episode_frame)  # frame numbers are >= 0
-        if self._sparse is not None:
-            obs = self._sparse(state.pooled, limit)
-        else:
-            obs = self._resize(self.pooled_frame(state), limit)
+        obs = self._observe(state.pooled, limit)
         return obs.astype(jnp.float32) / 255.0 if self.scale_obs else obs
 
     def check_params(self, params):

@@ -219,3 +219,15 @@ def test_make_rejects_bad_ids_keywords_and_values():
     _, state = env.reset(jax.random.PRNGKey(0), params)
     with pytest.raises(ValueError, match=r"invalid action 3\b.*0\.\.2"):
         env.step(jax.random.PRNGKey(0), state, 3, params)
+
+
+def test_rgb_observation_is_cv2_of_the_pooled_rgb_frame():
+    env = W.AtariPreprocessing(W.AtariEnv(frameskip=1), noop_max=30, grayscale_obs=False)
+    params = W.AtariParams(repeat_action_probability=0.0)
+    obs, state = jax.jit(env.reset_with_noops)(jax.random.PRNGKey(0), params, 3)
+    transition, pooled_frame = jax.jit(env.transition), jax.jit(env.pooled_frame)
+    for t, a in enumerate(_random_actions(4, 40)):
+        obs, state, *_ = transition(jax.random.PRNGKey(t), state, int(a), params)
+        expected = cv2.resize(np.asarray(pooled_frame(state)), (84, 84), interpolation=cv2.INTER_AREA)
+        assert obs.shape == (84, 84, 3)
+        np.testing.assert_array_equal(np.asarray(obs), expected)
