@@ -100,25 +100,30 @@ def test_two_devices_compute_what_one_device_computes(runs):
     root, one, two = runs
     assert "on 1 cpu device;" in one.stderr and "on 2 cpu devices;" in two.stderr
     assert json.loads((root / "two" / "config.json").read_text())["devices"] == 2
-    # Whole runs drift apart: the first Adam steps magnify rounding differences (the next test
-    # measures it chunk by chunk), and over 320 updates the probe Q-values differ by up to ~15%
+    # Whole runs drift apart: rounding differences grow over the updates (the next test compares
+    # one update at a time), and over 320 updates the probe Q-values differ by up to ~15%
     # (0.008 on values of 0.05). The transitions stay identical and the losses within 5%.
     _assert_same_training(root / "one", root / "two", rtol=0.05, values=False)
 
 
-def test_each_chunk_on_two_devices_computes_what_one_device_computes():
-    """From the same states along a 1-device run: a chunk of 64 updates on 2 devices."""
-    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "two_device_chunks.py"), "7"], cwd=ROOT, env=_env(2),
-                          capture_output=True, text=True, timeout=900)
+def test_an_update_on_two_devices_computes_what_one_device_computes():
+    """The trainer's update from the same state on the same batch, split across 2 devices: the same
+    loss, gradient and parameters up to the order of floating-point sums.
+
+    Whole runs are compared above only loosely because rounding differences grow over many updates
+    (a pre-activation or a Double-DQN argmax that lands the other side of a tie changes a later
+    gradient outright: measured over chunks of 64 updates, from 4e-8 to 4.3e-4 on a parameter,
+    depending on the CPU); one update at a time is where the sharded arithmetic itself shows.
+    """
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "two_device_update.py"), "4"], cwd=ROOT, env=_env(2),
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert [r["updates"] for r in report] == [0, 64, 128, 192, 256, 320, 384]
+    assert len(report) == 4
     for r in report:
-        assert r["same_episodes"] and r["score_equal"], r
-        assert r["loss_rel"] < 1e-5, r
-        assert r["param_diff"] < 1e-4, r  # under one Adam step (lr 1e-4) on any parameter
-        assert r["probe_q_diff"] < 1e-4, r
-    assert max(r["param_diff"] for r in report[2:]) < 1e-6  # once learning is under way: rounding only
+        assert abs(r["loss_one"] - r["loss_two"]) <= 1e-5 * abs(r["loss_one"]), r
+        assert r["grad_rel"] < 1e-5, r  # a missing or wrong average across devices is off by O(1)
+        assert r["param_diff"] < 1e-6, r  # Adam's step is lr = 1e-4 per parameter: far below one step
 
 
 def test_a_two_device_checkpoint_resumes_on_one_device(runs, tmp_path):
