@@ -30,9 +30,9 @@ Measurements are interleaved: ``--rounds`` rounds, each timing every variant for
 ``--block-s`` seconds (jaxpong: whole chunks, at least one), so that load from other processes hits
 both sides alike; steps/s is the median over rounds, the ratio the median of per-round ratios.
 Extra rows (``--no-breakdown`` drops them) time both sides without updates (acting + env + buffer
-only) to show what bounds the numbers; ``jaxpong cvjp-conv`` (``--no-cvjp`` drops it) is the same
-trainer with ``update_step.CanonicalConvQNetwork`` (``lax.conv`` with a hand-written canonical
-VJP) patched in for ``NatureQNetwork``: a proposed change to ``train/network.py``, measured end to end.
+only) to show what bounds the numbers; ``jaxpong patch-conv`` (``--no-before`` drops it) is the same
+trainer with the network it had before ShiftConv (``PatchConv`` layers, ``update_step.LAYER_MIXES``)
+patched in for ``NatureQNetwork``: the change measured end to end.
 
     PYTHONPATH=. python benchmarks/train_sps.py                     # train_every 4 and 1
     PYTHONPATH=. python benchmarks/train_sps.py --quick             # smoke run
@@ -42,6 +42,7 @@ VJP) patched in for ``NatureQNetwork``: a proposed change to ``train/network.py`
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import statistics
@@ -62,8 +63,8 @@ def parse_args(argv=None):
     p.add_argument("--xla-flags", default=None, help="XLA_FLAGS (set before jax is imported)")
     p.add_argument("--no-envpool", action="store_true", help="use the gymnasium vector env for the CleanRL-style loop")
     p.add_argument("--no-breakdown", action="store_true", help="skip the no-update rows")
-    p.add_argument("--no-cvjp", action="store_true", help="skip the 'jaxpong cvjp-conv' row (the trainer with "
-                   "update_step.CanonicalConvQNetwork, lax.conv + canonical VJP, patched in for PatchConv)")
+    p.add_argument("--no-before", action="store_true", help="skip the 'jaxpong patch-conv' row (the trainer with "
+                   "its network before ShiftConv: PatchConv layers)")
     p.add_argument("--quick", action="store_true", help="smoke run")
     args = p.parse_args(argv)
     if args.torch_threads is None:
@@ -85,11 +86,12 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import harness  # noqa: E402
 from machine import cpu_model  # noqa: E402
-from update_step import CanonicalConvQNetwork, make_torch_dqn  # noqa: E402
+from update_step import LAYER_MIXES, make_torch_dqn  # noqa: E402
 
 import train.loop as train_loop  # noqa: E402
 from train.config import Config  # noqa: E402
 from train.loop import make_train  # noqa: E402
+from train.network import NatureQNetwork  # noqa: E402
 
 GAMMA = 0.99
 
@@ -101,13 +103,15 @@ class JaxpongVariant:
         self.name = name
         self.config = Config(num_envs=num_envs, chunk_steps=chunk_steps, buffer_size=buffer_size,
                              learning_starts=learning_starts, train_every=train_every, gif_frames=0)
-        original = train_loop.NatureQNetwork
+        original = train_loop.NatureQNetwork, train_loop.make_update
         try:
             if network is not None:
+                # The update as it was with that network: target and online passes over next_obs apart.
                 train_loop.NatureQNetwork = network
+                train_loop.make_update = functools.partial(original[1], stack_next=False)
             self.trainer = make_train(self.config)
         finally:
-            train_loop.NatureQNetwork = original
+            train_loop.NatureQNetwork, train_loop.make_update = original
         t0 = time.perf_counter()
         self.state = jax.block_until_ready(self.trainer.init(jax.random.PRNGKey(0)))
         self.init_s = time.perf_counter() - t0
@@ -245,10 +249,10 @@ def run_setting(args, train_every, envs, num_actions):
     for th in args.torch_threads:
         variants.append(CleanRLVariant(f"cleanrl-torch{th}t", envs, num_actions, train_every, args.buffer_size,
                                        args.prefill, th))
-    if not args.no_cvjp:
-        v = JaxpongVariant("jaxpong cvjp-conv", args.num_envs, train_every, chunk_steps, args.buffer_size,
-                           network=CanonicalConvQNetwork)
-        print(f"  jaxpong cvjp-conv: {v.describe_warmup()}", flush=True)
+    if not args.no_before:
+        v = JaxpongVariant("jaxpong patch-conv", args.num_envs, train_every, chunk_steps, args.buffer_size,
+                           network=functools.partial(NatureQNetwork, convs=LAYER_MIXES["patch"]))
+        print(f"  jaxpong patch-conv: {v.describe_warmup()}", flush=True)
         variants.append(v)
     if not args.no_breakdown:
         v = JaxpongVariant("jaxpong no-update", args.num_envs, train_every, chunk_steps, args.buffer_size,

@@ -3,8 +3,15 @@ Adam, clip 10): this project's jitted JAX update against the same update in PyTo
 
 JAX variants (``--variants``), each ``NETWORK:MODE``:
 
-* NETWORK ``patch``   ``train.network.NatureQNetwork`` (PatchConv: space-to-depth + slices + matmul),
-  the trainer's network;
+* NETWORK ``trainer`` ``train.network.NatureQNetwork`` as the trainer builds it (ShiftConv layers:
+  space-to-depth, one product with every tap's weights, the taps' outputs added at their offsets,
+  a hand-written VJP);
+  ``trainer-unstacked`` the same with the target and online passes over next_obs as two calls
+  (``make_update(stack_next=False)``);
+  ``patch``   the update before ShiftConv: ``PatchConv`` layers (space-to-depth + slices + one product,
+  autodiff's gradient), unstacked passes;
+  ``shift1-patch``, ``shift1-cvjp``, ``shift12-patch``, ``shift12-cvjp``, ``shift``: ShiftConv for
+  layer 1 (and 2), the rest PatchConv or ``cvjp``'s convolution (``LAYER_MIXES``);
   ``linen``   the same network with ``flax.linen.Conv`` (XLA convolutions), NHWC;
   ``cvjp``    ``lax.conv`` forward with a hand-written VJP made of two canonical convolutions
   (``canonical_conv`` below: fast inside ``lax.scan`` too; checked against autodiff at start);
@@ -28,16 +35,16 @@ for JAX, first calls for torch). Then ``--rounds`` rounds, each timing every var
 ``--block-s`` seconds, interleaved, so that load from other processes hits all variants alike. Per
 variant the median (and best) ms/update over rounds is printed, plus the median over rounds of its
 ratio to ``torch`` measured in the same round (robust to drift on a shared machine). The final line
-is ``ratio jax/torch: X`` = ``patch:scan`` (the trainer's setting) over ``torch``.
+is ``ratio jax/torch: X`` = ``trainer:scan`` (the trainer's network and setting) over ``torch``.
 
 ``--xla-flags`` sets ``XLA_FLAGS`` before jax is imported. ``--sweep`` runs this script once per
-setting of a built-in list of XLA flags and batch sizes (each child measures ``patch:scan`` and
+setting of a built-in list of XLA flags and batch sizes (each child measures ``trainer:scan`` and
 ``torch`` side by side, so each child's ratio is normalised by its own torch time).
 
     PYTHONPATH=. python benchmarks/update_step.py                     # full comparison
     PYTHONPATH=. python benchmarks/update_step.py --quick             # smoke run
     PYTHONPATH=. python benchmarks/update_step.py --sweep             # XLA flags / batch sweep
-    PYTHONPATH=. python benchmarks/update_step.py --xla-flags=--xla_cpu_use_xnnpack=true --variants patch:scan torch
+    PYTHONPATH=. python benchmarks/update_step.py --xla-flags=--xla_cpu_use_xnnpack=true --variants trainer:scan torch
 """
 
 from __future__ import annotations
@@ -53,7 +60,7 @@ import sys
 import time
 
 DEFAULT_VARIANTS = [
-    "patch:single", "patch:scan", "patch:cond",
+    "trainer:single", "trainer:scan", "trainer:cond", "patch:scan",
     "linen:single", "linen:scan",
     "cvjp:single", "cvjp:scan", "cvjp:cond",
     "nchw:scan", "bf16:scan",
@@ -102,7 +109,7 @@ def parse_args(argv=None):
     if args.quick:
         args.rounds, args.block_s, args.scan_k = 2, 0.3, 4
         if args.variants is None:
-            args.variants = ["patch:single", "patch:scan", "linen:single", "torch", "torch-1t"]
+            args.variants = ["trainer:single", "trainer:scan", "patch:scan", "torch", "torch-1t"]
     if args.variants is None:
         args.variants = list(DEFAULT_VARIANTS)
     return args
@@ -121,7 +128,7 @@ import jax.numpy as jnp  # noqa: E402
 import flax.linen as nn  # noqa: E402
 import numpy as np  # noqa: E402
 
-from train.network import NatureQNetwork  # noqa: E402
+from train.network import NatureQNetwork, PatchConv, ShiftConv  # noqa: E402
 from train.update import make_optimizer, make_update  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -171,7 +178,7 @@ class LinenConv(nn.Module):
         return nn.Conv(self.features, (k, k), (s, s), padding="VALID")(x)
 
 
-LinenQNetwork = functools.partial(NatureQNetwork, conv=LinenConv)
+LinenQNetwork = functools.partial(NatureQNetwork, convs=(LinenConv,) * 3)
 
 
 def _patch_conv(x, kernel, bias, k, s, dtype):
@@ -277,14 +284,27 @@ class CanonicalConv(nn.Module):
 
 
 # The Nature CNN with ``canonical_conv`` (lax.conv + hand-written canonical VJP), NHWC.
-CanonicalConvQNetwork = functools.partial(NatureQNetwork, conv=CanonicalConv)
+CanonicalConvQNetwork = functools.partial(NatureQNetwork, convs=(CanonicalConv,) * 3)
+
+
+# Networks that differ from the trainer's only in how each of the three layers is computed.
+LAYER_MIXES = {
+    "patch": (PatchConv,) * 3,  # the trainer's network before ShiftConv
+    "shift": (ShiftConv,) * 3,  # the trainer's but for layer 1, which moves the frames channels-last first
+    "shift1-patch": (ShiftConv, PatchConv, PatchConv),
+    "shift1-cvjp": (ShiftConv, CanonicalConv, CanonicalConv),
+    "shift12-patch": (ShiftConv, ShiftConv, PatchConv),
+    "shift12-cvjp": (ShiftConv, ShiftConv, CanonicalConv),
+}
 
 
 def make_network(name):
     if name == "cvjp":
         return CanonicalConvQNetwork(num_actions=NUM_ACTIONS)
-    if name == "patch":
+    if name in ("trainer", "trainer-unstacked"):
         return NatureQNetwork(num_actions=NUM_ACTIONS)
+    if name in LAYER_MIXES:
+        return NatureQNetwork(num_actions=NUM_ACTIONS, convs=LAYER_MIXES[name])
     if name == "linen":
         return LinenQNetwork(num_actions=NUM_ACTIONS)
     if name == "nchw":
@@ -311,7 +331,10 @@ class JaxVariant:
         net_name, self.mode = name.split(":")
         network = make_network(net_name)
         optimizer = make_optimizer(LR, ADAM_EPS, MAX_GRAD_NORM)
-        update = make_update(network.apply, optimizer, True, HUBER)
+        # "patch" is the whole update as it was before ShiftConv: its network and separate target and
+        # online passes over next_obs; "unstacked" networks keep the separate passes too.
+        stack_next = not (net_name == "patch" or net_name.endswith("-unstacked"))
+        update = make_update(network.apply, optimizer, True, HUBER, stack_next=stack_next)
         b = batches_np["obs"].shape[1]
         params = network.init(jax.random.PRNGKey(0), jnp.zeros((1, 4, 84, 84), jnp.uint8))
         self.carry = (params, jax.tree_util.tree_map(jnp.copy, params), optimizer.init(params))
@@ -553,27 +576,27 @@ def run_benchmark(args) -> dict:
     out = {"facts": facts, "batch": args.batch, "rows": rows, "skipped": skipped}
     if ref:
         out["torch_ref_ms"] = statistics.median(ref_times) * 1e3
-    if "patch:scan" in rows and ref:
-        out["ratio"] = rows["patch:scan"]["vs_torch"]
+    if "trainer:scan" in rows and ref:
+        out["ratio"] = rows["trainer:scan"]["vs_torch"]
         print(f"\n(ms/update = median over rounds; /torch = median over rounds of the ratio to the torch reference of the "
               f"same round: the faster of {' and '.join(refs)} (eager f32), median {out['torch_ref_ms']:.2f} ms; "
               f"cores = CPU time of this process / wall; other = CPU use of the rest of the machine)")
-        for name in ("cvjp:scan", "torch-compile", "torch-1t-compile"):
+        for name in ("patch:scan", "cvjp:scan", "torch-compile", "torch-1t-compile"):
             if name in rows:
                 print(f"{name} / torch reference: {rows[name]['vs_torch']:.2f}")
         comp = [n for n in ("torch-compile", "torch-1t-compile") if n in results]
         if comp:
             best = [min(results[n][r][0] for n in comp) for r in range(args.rounds)]
-            out["ratio_vs_compile"] = statistics.median(a[0] / b for a, b in zip(results["patch:scan"], best))
-            print(f"ratio jax/torch.compile (patch:scan over the faster compiled torch): {out['ratio_vs_compile']:.2f}")
+            out["ratio_vs_compile"] = statistics.median(a[0] / b for a, b in zip(results["trainer:scan"], best))
+            print(f"ratio jax/torch.compile (trainer:scan over the faster compiled torch): {out['ratio_vs_compile']:.2f}")
         print(f"ratio jax/torch: {out['ratio']:.2f}")
     return out
 
 
 def run_sweep(args) -> dict:
-    print(f"XLA flag / batch sweep: each child runs patch:scan, cvjp:scan and torch (torch-1t) side by side "
+    print(f"XLA flag / batch sweep: each child runs trainer:scan, cvjp:scan and torch (torch-1t) side by side "
           f"({args.rounds} rounds x {args.block_s} s); 'jax/torch' is normalised by the child's own torch time.")
-    base = [sys.executable, os.path.abspath(__file__), "--variants", "patch:scan", "cvjp:scan", "torch", "torch-1t",
+    base = [sys.executable, os.path.abspath(__file__), "--variants", "trainer:scan", "cvjp:scan", "torch", "torch-1t",
             "--rounds", str(args.rounds), "--block-s", str(args.block_s), "--scan-k", str(args.scan_k)]
     rows = []
     for label, flags, extra in SWEEP:
@@ -594,7 +617,7 @@ def run_sweep(args) -> dict:
         with open(path) as f:
             res = json.load(f)
         os.remove(path)
-        jr, tr = res["rows"].get("patch:scan"), res["rows"].get("torch")
+        jr, tr = res["rows"].get("trainer:scan"), res["rows"].get("torch")
         if jr is None or tr is None:
             print(f"  {label:36s} FAILED: {res.get('skipped')}", flush=True)
             rows.append({"label": label, "flags": flags, "error": str(res.get("skipped"))})
@@ -605,12 +628,12 @@ def run_sweep(args) -> dict:
                "ratio": jr["vs_torch"], "compile_s": jr["compile_s"], "other": jr["other_cores"],
                "cvjp_ms": cr.get("ms_median", float("nan")), "cvjp_ratio": cr.get("vs_torch", float("nan"))}
         rows.append(row)
-        print(f"  {label:36s} batch {b:3d}  patch {row['jax_ms']:7.1f} ms ({row['ratio']:5.2f})  cvjp {row['cvjp_ms']:7.1f} ms "
+        print(f"  {label:36s} batch {b:3d}  trainer {row['jax_ms']:7.1f} ms ({row['ratio']:5.2f})  cvjp {row['cvjp_ms']:7.1f} ms "
               f"({row['cvjp_ratio']:5.2f})  torch {row['torch_ms']:7.1f} ms  compile {row['compile_s']:5.1f} s  "
               f"other {row['other']:.2f}  ({wall:.0f} s)", flush=True)
     print()
-    print(f"{'setting':36s} {'batch':>5s} {'patch ms':>8s} {'/torch':>6s} {'cvjp ms':>8s} {'/torch':>6s} {'torch ms':>8s} "
-          f"{'patch us/sample':>15s} {'compile s':>9s} {'other':>5s}")
+    print(f"{'setting':36s} {'batch':>5s} {'trainer':>8s} {'/torch':>6s} {'cvjp ms':>8s} {'/torch':>6s} {'torch ms':>8s} "
+          f"{'us/sample':>15s} {'compile s':>9s} {'other':>5s}")
     for row in rows:
         if "error" in row:
             print(f"{row['label']:36s} failed: {row['error']}")

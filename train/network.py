@@ -3,26 +3,145 @@
 Input: uint8 observations ``(..., 4, 84, 84)`` as the env stacks them (frames first); they are
 moved to channels-last and scaled to [0, 1] inside the network, so the replay buffer keeps uint8.
 
-The convolutions are written as patch extraction times a matrix. Inside a ``lax.scan`` XLA's CPU
-backend lowers the weight gradient of ``lax.conv`` to a convolution with non-canonical dimension
-labels that it runs through its slow generic emitter (an update took ~0.9 s instead of ~45 ms);
-slices and matrix products stay on the fast path, and the result is the same convolution
-(``tests/test_train.py`` checks it against ``flax.linen.Conv``).
+The convolutions are written as matrix products, the same convolution as ``flax.linen.Conv``
+(``tests/test_train.py`` checks outputs and gradients against it), because XLA:CPU runs them
+faster that way:
+
+* inside a ``lax.scan``, autodiff's weight gradient of ``lax.conv`` is a convolution with
+  non-canonical dimension labels that XLA:CPU leaves to its slow generic emitter (an update took
+  ~0.9 s instead of ~45 ms);
+* layer 1, with its 4 input channels, is a poor fit for XLA's convolution kernels (9 ms forward
+  and 18-20 ms for its weight gradient at batch 32, against 3 ms and 7.6 ms as products here).
+
+Each layer is folded space-to-depth by its stride (the stride divides the kernel and the input in
+all three Nature layers), which leaves a stride-1 convolution with (k/s)^2 taps. ``ShiftConv``
+multiplies every input position by every tap's weights in one product and adds the taps' outputs
+at their offsets; ``PatchConv`` gathers the taps into patches first and multiplies once.
 """
 
 from __future__ import annotations
 
+import functools
+
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 
-class PatchConv(nn.Module):
-    """A VALID-padded strided 2-D convolution, NHWC, kernel (k, k, in, out) like ``nn.Conv``.
+def space_to_depth(x, s: int):
+    """(..., h, w, c) -> (..., h/s, w/s, s*s*c), features ordered (dy, dx, c)."""
+    if s == 1:
+        return x
+    *lead, h, w, c = x.shape
+    x = x.reshape(*lead, h // s, s, w // s, s, c)
+    return jnp.moveaxis(x, -4, -3).reshape(*lead, h // s, w // s, s * s * c)
 
-    With the stride dividing the kernel and the input (all three Nature layers), the input is first
-    folded space-to-depth by the stride, which turns the convolution into a stride-1 one with
-    (k/s)^2 taps: few, contiguous slices instead of k^2 strided ones (each of which XLA copies).
-    """
+
+def _check_folds(k: int, s: int, h: int, w: int, name: str):
+    if k % s or h % s or w % s:
+        raise ValueError(f"{name} needs the stride {s} to divide the kernel {k} and the input {h}x{w}")
+
+
+def fold_taps(kernel, s: int):
+    """A (k, k, c, f) kernel as the (s*s*c, t*t*f) matrix of its t = k/s taps on the space-to-depth
+    input: row (dy, dx, c), column (a, b, f) holds kernel[a*s + dy, b*s + dx, c, f]."""
+    k, _, c, f = kernel.shape
+    t = k // s
+    return kernel.reshape(t, s, t, s, c, f).transpose(1, 3, 4, 0, 2, 5).reshape(s * s * c, t * t * f)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def shift_conv(x, taps, t: int):
+    """A VALID stride-1 convolution of ``x`` (..., H, W, C) with ``t`` x ``t`` taps given as one
+    (C, t*t*F) matrix (``fold_taps``): ``y = x @ taps`` at every position, then output (i, j) sums
+    tap (a, b) of position (i + a, j + b)."""
+    *lead, hs, ws, _ = x.shape
+    f = taps.shape[1] // (t * t)
+    oh, ow = hs - t + 1, ws - t + 1
+    y = (x @ taps).reshape(*lead, hs, ws, t, t, f)
+    return sum(y[..., a : a + oh, b : b + ow, a, b, :] for a in range(t) for b in range(t))
+
+
+def _shift_conv_fwd(x, taps, t):
+    return shift_conv(x, taps, t), (x, taps)
+
+
+def _shift_conv_bwd(t, residuals, g):
+    # The gradient with respect to y is g placed at each tap's offset: one padded copy of g per tap.
+    # Written by hand because autodiff's version of it transposes that (..., H, W, t*t*F) array before
+    # the weight product, a copy that took longer than the product itself.
+    x, taps = residuals
+    *lead, hs, ws, c = x.shape
+    none = [(0, 0)] * len(lead)
+    dy = jnp.concatenate([jnp.pad(g, none + [(a, t - 1 - a), (b, t - 1 - b), (0, 0)])
+                          for a in range(t) for b in range(t)], axis=-1)
+    m = x.size // c
+    dtaps = x.reshape(m, c).T @ dy.reshape(m, -1)
+    dx = dy @ taps.T  # dropped by XLA where x needs no gradient (the network's input)
+    return dx, dtaps
+
+
+shift_conv.defvjp(_shift_conv_fwd, _shift_conv_bwd)
+
+
+class ShiftConv(nn.Module):
+    """A VALID-padded strided 2-D convolution, NHWC, kernel (k, k, in, out) like ``nn.Conv``:
+    space-to-depth, then ``shift_conv``."""
+
+    features: int
+    kernel_size: int
+    stride: int
+
+    @nn.compact
+    def __call__(self, x):
+        *_, h, w, c = x.shape
+        k, s = self.kernel_size, self.stride
+        _check_folds(k, s, h, w, "ShiftConv")
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return shift_conv(space_to_depth(x, s), fold_taps(kernel, s), k // s) + bias
+
+
+def frames_to_depth(frames, s: int):
+    """uint8 frames (..., c, h, w), frames first as the env stacks them, to float32 in [0, 1] folded
+    space-to-depth: (..., h/s, w/s, c*s*s), features ordered (c, dy, dx) so that the innermost run
+    is contiguous in the frames."""
+    *lead, c, h, w = frames.shape
+    n = len(lead)
+    x = frames.reshape(*lead, c, h // s, s, w // s, s)
+    x = x.transpose(*range(n), n + 1, n + 3, n, n + 2, n + 4)  # (..., h/s, w/s, c, dy, dx)
+    return x.reshape(*lead, h // s, w // s, c * s * s).astype(jnp.float32) / 255.0
+
+
+def fold_frame_taps(kernel, s: int):
+    """``fold_taps`` for ``frames_to_depth``'s feature order: row (c, dy, dx)."""
+    k, _, c, f = kernel.shape
+    t = k // s
+    return kernel.reshape(t, s, t, s, c, f).transpose(4, 1, 3, 0, 2, 5).reshape(c * s * s, t * t * f)
+
+
+class FrameConv(nn.Module):
+    """``ShiftConv`` of the network's input: uint8 frames (..., c, h, w) scaled to [0, 1], kernel
+    (k, k, c, out) over the channels-last image as ``nn.Conv`` has it. The frames are folded
+    space-to-depth straight from their stacked layout (one pass), not moved channels-last first."""
+
+    features: int
+    kernel_size: int
+    stride: int
+
+    @nn.compact
+    def __call__(self, frames):
+        *_, c, h, w = frames.shape
+        k, s = self.kernel_size, self.stride
+        _check_folds(k, s, h, w, "FrameConv")
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return shift_conv(frames_to_depth(frames, s), fold_frame_taps(kernel, s), k // s) + bias
+
+
+class PatchConv(nn.Module):
+    """The same convolution as ``ShiftConv``: space-to-depth, the (k/s)^2 taps as contiguous slices
+    concatenated into patches, one product (autodiff's gradient)."""
 
     features: int
     kernel_size: int
@@ -32,18 +151,14 @@ class PatchConv(nn.Module):
     def __call__(self, x):
         *lead, h, w, c = x.shape
         k, s = self.kernel_size, self.stride
-        if k % s or h % s or w % s:
-            raise ValueError(f"PatchConv needs the stride {s} to divide the kernel {k} and the input {h}x{w}")
+        _check_folds(k, s, h, w, "PatchConv")
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        t, hs, ws = k // s, h // s, w // s
-        oh, ow = hs - t + 1, ws - t + 1
-        # Space-to-depth: (..., hs, s, ws, s, c) -> (..., hs, ws, s, s, c).
-        x = x.reshape(*lead, hs, s, ws, s, c)
-        x = jnp.moveaxis(x, -4, -3).reshape(*lead, hs, ws, s * s * c)
-        taps = [x[..., a : a + oh, b : b + ow, :] for a in range(t) for b in range(t)]
-        patches = jnp.concatenate(taps, axis=-1)  # features ordered (a, b, dy, dx, c)
-        # Kernel row kh = a*s + dy, column kw = b*s + dx, reordered to the same feature order.
+        t = k // s
+        x = space_to_depth(x, s)
+        oh, ow = x.shape[-3] - t + 1, x.shape[-2] - t + 1
+        patches = jnp.concatenate([x[..., a : a + oh, b : b + ow, :] for a in range(t) for b in range(t)], axis=-1)
+        # Features ordered (a, b, dy, dx, c): kernel row kh = a*s + dy, column kw = b*s + dx.
         folded = kernel.reshape(t, s, t, s, c, self.features).transpose(0, 2, 1, 3, 4, 5)
         return patches @ folded.reshape(k * k * c, self.features) + bias
 
@@ -51,16 +166,18 @@ class PatchConv(nn.Module):
 class NatureQNetwork(nn.Module):
     num_actions: int
     dueling: bool = False
-    # The convolution module, constructed as conv(features, kernel_size, stride): benchmarks swap
-    # in other formulations of the same layer to time them inside the same network.
-    conv: type = PatchConv
+    # The convolution modules of the three layers, each constructed as conv(features, kernel_size,
+    # stride); benchmarks swap in other formulations of the same layers to time them in place. The
+    # parameters keep the names PatchConv_0..2 whatever the module, so checkpoints stay loadable.
+    # ``FrameConv`` as the first takes the uint8 frames themselves; any other first layer gets them
+    # channels-last in [0, 1].
+    convs: tuple = (FrameConv, ShiftConv, ShiftConv)
 
     @nn.compact
     def __call__(self, obs):
-        x = jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
-        x = nn.relu(self.conv(32, 8, 4)(x))
-        x = nn.relu(self.conv(64, 4, 2)(x))
-        x = nn.relu(self.conv(64, 3, 1)(x))
+        x = obs if self.convs[0] is FrameConv else jnp.moveaxis(obs, -3, -1).astype(jnp.float32) / 255.0
+        for i, (conv, (features, k, s)) in enumerate(zip(self.convs, ((32, 8, 4), (64, 4, 2), (64, 3, 1)))):
+            x = nn.relu(conv(features, k, s, name=f"PatchConv_{i}")(x))
         x = x.reshape(x.shape[:-3] + (-1,))
         if not self.dueling:
             x = nn.relu(nn.Dense(512)(x))
