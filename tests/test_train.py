@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from train import buffer as replay
-from train.network import NatureQNetwork, PatchConv
+from train.network import NatureQNetwork, PatchConv, ShiftConv
 from train.update import make_optimizer, make_update, td_targets
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -177,13 +177,69 @@ def test_updates_by_counts_the_vector_steps_that_update(num_envs, learning_start
         assert config.updates_by(agent_steps) == expected, agent_steps
 
 
-@pytest.mark.parametrize("features, k, s, shape", [(32, 8, 4, (3, 84, 84, 4)), (64, 4, 2, (3, 20, 20, 32)), (64, 3, 1, (3, 9, 9, 64))])
-def test_patch_conv_equals_flax_conv(features, k, s, shape):
+LAYERS = [(32, 8, 4, (3, 84, 84, 4)), (64, 4, 2, (3, 20, 20, 32)), (64, 3, 1, (3, 9, 9, 64))]
+
+
+def _flax_conv_network(num_actions):
+    """The Nature CNN with ``flax.linen.Conv`` layers (XLA convolutions): the reference."""
+
+    class LinenConv(nn.Module):
+        features: int
+        kernel_size: int
+        stride: int
+
+        @nn.compact
+        def __call__(self, x):
+            k, s = self.kernel_size, self.stride
+            kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
+            bias = self.param("bias", nn.initializers.zeros, (self.features,))
+            out = jax.lax.conv_general_dilated(x, kernel, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                               precision=jax.lax.Precision.HIGHEST)
+            return out + bias
+
+    return NatureQNetwork(num_actions=num_actions, convs=(LinenConv,) * 3)
+
+
+@pytest.mark.parametrize("conv", [ShiftConv, PatchConv])
+@pytest.mark.parametrize("features, k, s, shape", LAYERS)
+def test_conv_layers_equal_flax_conv_with_their_gradients(conv, features, k, s, shape):
     x = jnp.asarray(np.random.default_rng(0).normal(size=shape).astype(np.float32))
-    conv = PatchConv(features, k, s)
-    params = conv.init(jax.random.PRNGKey(0), x)
-    reference = nn.Conv(features, (k, k), strides=(s, s), padding="VALID").apply(params, x)
-    np.testing.assert_allclose(np.asarray(conv.apply(params, x)), np.asarray(reference), atol=2e-5)
+    layer = conv(features, k, s)
+    params = layer.init(jax.random.PRNGKey(0), x)
+    reference = nn.Conv(features, (k, k), strides=(s, s), padding="VALID", precision=jax.lax.Precision.HIGHEST)
+    np.testing.assert_allclose(np.asarray(layer.apply(params, x)), np.asarray(reference.apply(params, x)), atol=2e-5)
+    # Gradients of a loss that weighs every output differently, for the kernel, bias and input.
+    weights = jnp.asarray(np.random.default_rng(1).normal(size=reference.apply(params, x).shape).astype(np.float32))
+    grads = jax.grad(lambda p, x: jnp.sum(jnp.tanh(layer.apply(p, x)) * weights), (0, 1))(params, x)
+    expected = jax.grad(lambda p, x: jnp.sum(jnp.tanh(reference.apply(p, x)) * weights), (0, 1))(params, x)
+    for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=0, atol=2e-5 * float(jnp.abs(want).max()))
+
+
+def test_the_network_and_its_update_gradient_equal_the_flax_conv_network():
+    """The trainer's network against the same parameters in flax.linen.Conv layers: Q-values and the
+    gradient of the DQN loss (Double DQN targets from a separate target network)."""
+    from train.update import make_loss
+
+    rng = np.random.default_rng(2)
+    batch = {
+        "obs": jnp.asarray(rng.integers(0, 256, (8, 4, 84, 84), dtype=np.uint8)),
+        "next_obs": jnp.asarray(rng.integers(0, 256, (8, 4, 84, 84), dtype=np.uint8)),
+        "actions": jnp.asarray(rng.integers(0, 3, 8), jnp.int32),
+        "returns": jnp.asarray(rng.normal(size=8), jnp.float32),
+        "discounts": jnp.full(8, 0.97, jnp.float32),
+    }
+    net, reference = NatureQNetwork(num_actions=3), _flax_conv_network(3)
+    params = net.init(jax.random.PRNGKey(0), batch["obs"][:1])
+    target = net.init(jax.random.PRNGKey(1), batch["obs"][:1])
+    assert jax.tree.structure(params) == jax.tree.structure(reference.init(jax.random.PRNGKey(0), batch["obs"][:1]))
+    q, q_ref = net.apply(params, batch["obs"]), reference.apply(params, batch["obs"])
+    np.testing.assert_allclose(np.asarray(q), np.asarray(q_ref), rtol=0, atol=1e-5 * float(jnp.abs(q_ref).max()))
+    grads = jax.grad(lambda p: make_loss(net.apply, True, 1.0)(p, target, batch)[0])(params)
+    expected = jax.grad(lambda p: make_loss(reference.apply, True, 1.0)(p, target, batch)[0])(params)
+    for path, got in jax.tree_util.tree_leaves_with_path(grads):
+        want = np.asarray(dict(jax.tree_util.tree_leaves_with_path(expected))[path])
+        np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-4 * float(np.abs(want).max()), err_msg=str(path))
 
 
 def test_shaping_weights_reach_the_env():
@@ -359,6 +415,25 @@ def test_corrupt_checkpoint_gives_one_clear_line(full_run, tmp_path):
     assert ev.returncode == 2 and "corrupt" in ev.stderr and "Traceback" not in ev.stderr
 
 
+@pytest.mark.parametrize("text, message", [
+    ('{"seed": 1\n"num_envs": 2}', "is not valid JSON (Expecting ',' delimiter at line 2 column 1)"),
+    ('[1, 2]', "is not a training config: expected a JSON object of fields, got list"),
+    ('{"sede": 1}', "is not a training config: unknown config field 'sede'"),
+])
+def test_a_broken_config_json_is_named_by_evaluate_and_resume(text, message, tmp_path):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text(text)
+    (run / "checkpoints" / "params.npz").write_bytes(b"")
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(run)], cwd=ROOT, env=_env(),
+                        capture_output=True, text=True, timeout=300)
+    assert ev.returncode == 2 and "Traceback" not in ev.stderr
+    assert ev.stderr.strip() == f"error: {run / 'config.json'} {message}"
+    proc = _train("--resume", str(run), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"--resume {run}: {run / 'config.json'} {message}" in proc.stderr
+
+
 def test_evaluate_prints_scores_and_the_mean_line(full_run):
     out, _ = full_run
     ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2"],
@@ -370,6 +445,20 @@ def test_evaluate_prints_scores_and_the_mean_line(full_run):
     # 500-frame games (TINY) end long before anyone reaches 21: every one is reported as cut off.
     assert all(line.endswith("(cut off by the 500-frame limit, game unfinished)") for line in lines[:2])
     assert lines[2] == "2 of 2 games were cut off by the 500-frame limit before either side reached 21"
+
+
+def test_evaluate_reports_each_epsilon_beside_greedy(full_run):
+    out, _ = full_run
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2", "--epsilon", "0", "0.5"],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    lines = ev.stdout.strip().splitlines()
+    assert lines[0] == "# epsilon 0 (greedy)" and lines.count("# epsilon 0.5") == 1
+    means = [line for line in lines if line.startswith("mean score: ")]
+    assert [m.split("(")[-1] for m in means] == ["jaxpong, greedy)", "jaxpong, epsilon 0.5)"]
+    bad = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--epsilon", "0", "1.5"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--epsilon must be in [0, 1], got 1.5" in bad.stderr
 
 
 def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run):
@@ -396,3 +485,62 @@ def test_analysis_notebook_runs_on_a_tiny_run(full_run, monkeypatch):
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert "episodes" in text and "Q snapshots:" in text
     assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
+
+
+def test_repeat_action_probability_reaches_the_training_env():
+    """``--repeat-action-probability`` makes PongDQN-v0 sticky per emulated frame, as ALE/Pong-v5:
+    at 1 every frame repeats the reset's NOOP, so holding UP never moves the paddle."""
+    import jax
+
+    from train.config import Config
+
+    def paddle_after_up(p):
+        env, params = Config(repeat_action_probability=p).make_env()
+        assert params.repeat_action_probability == p
+
+        @jax.jit
+        def run(key):
+            _, state = env.initial(key, params)
+            start = env.game_state(state).player_y
+
+            def up(state, k):  # action 1 = UP
+                return env.transition(k, state, 1, params)[1], None
+
+            state, _ = jax.lax.scan(up, state, jax.random.split(key, 6))
+            return start, env.game_state(state).player_y
+
+        return tuple(int(y) for y in run(jax.random.PRNGKey(0)))
+
+    start, moved = paddle_after_up(0.0)
+    assert moved != start
+    start, stuck = paddle_after_up(1.0)
+    assert stuck == start
+    with pytest.raises(ValueError, match="invalid --repeat-action-probability 1.5: must be in"):
+        Config(repeat_action_probability=1.5).validate()
+
+
+def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path):
+    out = tmp_path / "sweep"
+    common = ["--", *TINY, "--total-steps", "256", "--eval-every", "128", "--gif-frames", "0", "--no-progress"]
+    cmd = [sys.executable, "-m", "train.sweep", "--out", str(out), "--seeds", "0", "1", "--target", "-21",
+           "--config", "a=--learning-rate 2e-4", *common]
+    proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["config"], r["seed"], r["status"]) for r in rows] == [("a", "0", "done"), ("a", "1", "done")]
+    for r in rows:
+        run = out / f"a-seed{r['seed']}"
+        config = json.loads((run / "config.json").read_text())
+        assert config["seed"] == int(r["seed"]) and config["learning_rate"] == 2e-4
+        with open(run / "eval.csv", newline="") as f:
+            first = next(csv.DictReader(f))
+        # Every score is >= -21: the first evaluation reaches the target.
+        assert int(r["agent_steps_to_target"]) == int(first["agent_steps"]) == 128
+        assert float(r["minutes_to_target"]) == float(first["minutes"])
+    assert "| a | 2 | 2 of 2 |" in (out / "sweep.md").read_text()
+    again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and again.stderr.count("done, not run again") == 2
+    bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--config", "b=--seed 3"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr

@@ -10,6 +10,7 @@ import argparse
 import dataclasses
 import json
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE
 
@@ -23,6 +24,7 @@ class Config:
     # Run
     env: str = _f("PongDQN-v0", "jaxpong.make id to train on")
     max_num_frames_per_episode: int = _f(ALE_MAX_FRAMES_PER_EPISODE, "emulator frames per episode before truncation (ALE's cap)")
+    repeat_action_probability: float = _f(0.0, "sticky actions: the chance that each emulated frame repeats the previous frame's action (ALE/Pong-v5: 0.25)")
     num_envs: int = _f(8, "parallel environments (vmapped)")
     total_steps: int = _f(1_200_000, "agent steps to train for, summed over all envs")
     seed: int = _f(0, "PRNG seed of the whole run")
@@ -81,7 +83,7 @@ class Config:
                 bad(name, "must be >= 0")
         if not 0 < self.gamma <= 1:
             bad("gamma", "must be in (0, 1]")
-        for name in ("epsilon_start", "epsilon_min", "epsilon_decay"):
+        for name in ("epsilon_start", "epsilon_min", "epsilon_decay", "repeat_action_probability"):
             if not 0 <= getattr(self, name) <= 1:
                 bad(name, "must be in [0, 1]")
         if self.learning_rate <= 0:
@@ -119,7 +121,8 @@ class Config:
         """``jaxpong.make`` of this run's env, truncation and shaping weights: ``(env, params)``."""
         import jaxpong
 
-        kwargs = {"max_num_frames_per_episode": self.max_num_frames_per_episode}
+        kwargs = {"max_num_frames_per_episode": self.max_num_frames_per_episode,
+                  "repeat_action_probability": self.repeat_action_probability}
         if self.env == "PongDQN-v0":
             kwargs |= {"point_reward": self.reward_point, "concede_reward": self.reward_concede,
                        "aligned_reward": self.reward_aligned, "hit_reward": self.reward_hit}
@@ -129,7 +132,20 @@ class Config:
         return json.dumps(dataclasses.asdict(self), indent=2)
 
     @classmethod
+    def load(cls, path) -> "Config":
+        """The config saved in a run directory's ``config.json``; ValueError naming the file if it is
+        not valid JSON or not a config of this trainer."""
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path} is not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+        except (TypeError, ValueError, AttributeError) as e:
+            raise ValueError(f"{path} is not a training config: {e}") from None
+
+    @classmethod
     def from_dict(cls, d: dict) -> "Config":
+        if not isinstance(d, dict):
+            raise ValueError(f"expected a JSON object of fields, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:

@@ -2,17 +2,19 @@
 
     python -m train.evaluate runs/<timestamp> --episodes 10
     python -m train.evaluate runs/<timestamp> --backend ale --repeat-action-probability 0.25
+    python -m train.evaluate runs/<timestamp> --epsilon 0 0.01    # greedy, then Machado et al.'s 0.01
 
 ``--backend jaxpong`` plays the run's env in jaxpong; ``--backend ale`` plays real gymnasium
-``ALE/Pong-v5`` through the same observation pipeline (``env.dqn_ale``). Each episode's raw game
-score (agent - opponent) is printed, then ``mean score: X ± Y over N episodes`` (± is the standard
-deviation).
+``ALE/Pong-v5`` through the same observation pipeline (``env.dqn_ale``). Per ``--epsilon`` (0 =
+greedy), each episode's raw game score (agent - opponent) is printed, then ``mean score: X ± Y over
+N episodes`` (± is the standard deviation). A greedy agent in a deterministic game can fall into a
+rally that repeats without end: such games are reported as cut off by the frame limit (or, with
+no limit, as still running), never averaged in silently as results of a finished game.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -27,15 +29,17 @@ def parse_args(argv=None):
     p.add_argument("--backend", choices=("jaxpong", "ale"), default="jaxpong")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--epsilon", type=float, default=0.0, help="exploration during evaluation (default 0: greedy)")
+    p.add_argument("--epsilon", type=float, nargs="+", default=[0.0],
+                   help="exploration rate(s) during evaluation, each reported on its own (default 0: greedy)")
     p.add_argument("--repeat-action-probability", type=float, default=0.0, help="ALE sticky actions (--backend ale)")
     p.add_argument("--checkpoint", choices=("params", "best"), default="params",
                    help="which parameters of a run directory: the last ('params') or the best greedy evaluation during training ('best')")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
-    if not 0.0 <= args.epsilon <= 1.0:
-        p.error(f"--epsilon must be in [0, 1], got {args.epsilon}")
+    for eps in args.epsilon:
+        if not 0.0 <= eps <= 1.0:
+            p.error(f"--epsilon must be in [0, 1], got {eps}")
     if not 0.0 <= args.repeat_action_probability <= 1.0:
         p.error(f"--repeat-action-probability must be in [0, 1], got {args.repeat_action_probability}")
     return args
@@ -66,7 +70,10 @@ def load_agent(target: Path, which: str = "params"):
     from train.network import NatureQNetwork
 
     ckpt, config_path = _locate(Path(target), which)
-    config = Config.from_dict(json.loads(config_path.read_text()))
+    try:
+        config = Config.load(config_path)
+    except ValueError as e:
+        raise CheckpointError(str(e)) from None
     env, env_params = config.make_env()
     network = NatureQNetwork(num_actions=env.num_actions, dueling=config.dueling)
     template = {"params": jax.eval_shape(network.init, jax.random.PRNGKey(0), np.zeros((1,) + env.observation_shape, np.uint8))}
@@ -74,31 +81,44 @@ def load_agent(target: Path, which: str = "params"):
     return config, env, env_params, network, tree["params"]
 
 
+def _play(args, env, env_params, network, params, epsilon):
+    """``(scores, cut, running)``: the raw scores, games the frame limit ended before either side won,
+    and (jaxpong, no frame limit) games still going after the player's step limit."""
+    if args.backend == "jaxpong":
+        from train.play import play_jaxpong
+
+        scores, finished, cut = play_jaxpong(env, env_params, network, params, args.episodes, args.seed, epsilon)
+        return scores, cut & finished, ~finished
+    from env.dqn_ale import play_ale
+
+    scores, cut = play_ale(env, env_params, network, params, args.episodes, args.seed, epsilon,
+                           args.repeat_action_probability)
+    return scores, cut, np.zeros_like(cut)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         _, env, env_params, network, params = load_agent(args.target, args.checkpoint)
-        if args.backend == "jaxpong":
-            from train.play import play_jaxpong
-
-            scores, finished, truncated = play_jaxpong(env, env_params, network, params, args.episodes, args.seed, args.epsilon)
-            if not finished.all():
-                raise ValueError(f"{int((~finished).sum())} episodes did not finish within 27,000 agent steps")
-        else:
-            from env.dqn_ale import play_ale
-
-            scores, truncated = play_ale(env, env_params, network, params, args.episodes, args.seed, args.epsilon,
-                                         args.repeat_action_probability)
+        results = [(eps, *_play(args, env, env_params, network, params, eps)) for eps in args.epsilon]
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     limit = f"the {env_params.max_num_frames_per_episode:,}-frame limit"
-    for i, (s, cut) in enumerate(zip(scores, truncated)):
-        print(f"episode {i + 1}: score {s:+.0f}" + (f" (cut off by {limit}, game unfinished)" if cut else ""))
-    if truncated.any():
-        print(f"{int(truncated.sum())} of {len(scores)} games were cut off by {limit} before either side reached 21")
-    label = f"{args.backend}" + (f", repeat_action_probability={args.repeat_action_probability}" if args.backend == "ale" else "")
-    print(f"mean score: {np.mean(scores):.2f} ± {np.std(scores):.2f} over {len(scores)} episodes ({label})")
+    backend = args.backend + (f", repeat_action_probability={args.repeat_action_probability}" if args.backend == "ale" else "")
+    for eps, scores, cut, running in results:
+        policy = "" if args.epsilon == [0.0] else (", greedy" if eps == 0 else f", epsilon {eps:g}")
+        if len(results) > 1:
+            print(f"# epsilon {eps:g}" + (" (greedy)" if eps == 0 else ""))
+        for i, (s, c, r) in enumerate(zip(scores, cut, running)):
+            note = (f" (cut off by {limit}, game unfinished)" if c else
+                    " (still running after 27,000 agent steps: a rally that does not end)" if r else "")
+            print(f"episode {i + 1}: score {s:+.0f}" + note)
+        if cut.any():
+            print(f"{int(cut.sum())} of {len(scores)} games were cut off by {limit} before either side reached 21")
+        if running.any():
+            print(f"{int(running.sum())} of {len(scores)} games had not ended after 27,000 agent steps (their scores so far are counted)")
+        print(f"mean score: {np.mean(scores):.2f} ± {np.std(scores):.2f} over {len(scores)} episodes ({backend}{policy})")
     return 0
 
 

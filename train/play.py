@@ -15,7 +15,8 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
     """``play(params, seed) -> (scores, finished, truncated)``: raw scores (agent - opponent) of
     ``episodes`` games played in parallel, epsilon-greedy, at most ``max_steps`` agent steps each;
     ``truncated`` marks games the env's frame limit ended before either side reached 21 (a greedy
-    agent in deterministic Pong can fall into a rally that repeats until then).
+    agent in deterministic Pong can fall into a rally that repeats until then); a game not
+    ``finished`` within ``max_steps`` scores what it has so far.
 
     The parameters are an argument of the jitted chunk, so a trainer evaluating every so often
     compiles it once; the host checks between chunks whether every game has ended.
@@ -49,7 +50,10 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
             carry = run(params, carry)
             if bool(carry[4].all()):
                 break
-        return np.asarray(carry[3]), np.asarray(carry[4]), np.asarray(carry[5])
+        scores, finished, cut = (np.asarray(x) for x in carry[3:6])
+        # A game still running keeps the score it has so far (an endless rally adds nothing to it).
+        scores = np.where(finished, scores, np.asarray(carry[1].episode_raw_return))
+        return scores, finished, cut
 
     return play
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -88,9 +87,9 @@ def _resumed_run(args) -> tuple[Paths, Config]:
     if not paths.config.is_file():
         raise RunError(f"--resume {args.resume}: no config.json there; is it a run directory?")
     try:
-        saved = Config.from_dict(json.loads(paths.config.read_text()))
-    except (ValueError, TypeError) as e:
-        raise RunError(f"--resume {args.resume}: config.json is unreadable ({e})") from None
+        saved = Config.load(paths.config)
+    except ValueError as e:
+        raise RunError(f"--resume {args.resume}: {e}") from None
     changed = [f.name for f in dataclasses.fields(Config) if getattr(args, f.name, None) is not None
                and getattr(args, f.name) != getattr(saved, f.name) and f.name not in RESUMABLE_FLAGS]
     if changed:

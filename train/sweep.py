@@ -1,0 +1,171 @@
+"""``python -m train.sweep``: several training configs x seeds, one table of time to a target score.
+
+    python -m train.sweep --out sweeps/defaults --seeds 0 1 2
+    python -m train.sweep --out sweeps/lr --seeds 0 1 --config "lr1e-4=" --config "lr2e-4=--learning-rate 2e-4"
+    python -m train.sweep --out sweeps/lr --report-only        # the table of what has run so far
+
+Every (config, seed) is an ordinary ``train.run`` directory, ``OUT/<label>-seed<k>``, so each can be
+evaluated, plotted and resumed on its own; a run killed mid-way is resumed from its checkpoint the
+next time the sweep is started, and a finished one is not run again. Flags after ``--`` go to every
+run. The runs go one after another: on a 2-core CPU one run already keeps both cores busy, and
+minutes to the target are only comparable between runs that had the machine to themselves.
+
+The table (``OUT/sweep.csv``, and ``OUT/sweep.md`` as Markdown) has, per run, the minutes and agent
+steps at the first greedy evaluation (``eval.csv``) whose mean reached ``--target``, the last and best
+evaluation scores, and, per config, the median minutes to the target over its seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+from train.checkpoint import atomic_write
+
+TABLE_COLUMNS = ("config", "seed", "minutes_to_target", "agent_steps_to_target", "final_score", "best_score",
+                 "agent_steps", "minutes", "status")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m train.sweep", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="sweep directory (one run directory per config and seed)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--config", action="append", default=None, metavar="LABEL=FLAGS",
+                   help="a config: a label, '=', and train.run flags (repeatable; default: one config 'default=')")
+    p.add_argument("--target", type=float, default=18.0, help="greedy mean score that counts as solved (default 18)")
+    p.add_argument("--report-only", action="store_true", help="write the table of the runs there are; run nothing")
+    p.add_argument("common", nargs=argparse.REMAINDER, help="after '--': flags for every run")
+    args = p.parse_args(argv)
+    args.common = args.common[1:] if args.common[:1] == ["--"] else args.common
+    args.configs = [parse_config(text) for text in (args.config or ["default="])]
+    labels = [label for label, _ in args.configs]
+    if len(set(labels)) != len(labels):
+        p.error(f"--config labels must differ, got {labels}")
+    return args
+
+
+def parse_config(text: str) -> tuple[str, list[str]]:
+    label, sep, flags = text.partition("=")
+    if not sep or not label or not label.replace("-", "").replace("_", "").replace(".", "").isalnum():
+        raise SystemExit(f"error: invalid --config {text!r}: expected LABEL=FLAGS with a label of letters, digits, "
+                         f"'-', '_' or '.' (e.g. 'lr2e-4=--learning-rate 2e-4')")
+    flags = shlex.split(flags)
+    for reserved in ("--out", "--resume", "--seed"):
+        if reserved in flags:
+            raise SystemExit(f"error: invalid --config {text!r}: {reserved} is set by the sweep")
+    return label, flags
+
+
+def run_status(run_dir: Path) -> str:
+    """'new', 'partial' (a checkpoint short of the run's total steps) or 'done'."""
+    from train import checkpoint
+    from train.config import Config
+
+    latest = run_dir / "checkpoints" / "latest.npz"
+    if not latest.is_file():
+        return "new"
+    total = Config.load(run_dir / "config.json").total_steps
+    return "done" if checkpoint.load_meta(latest)["agent_steps"] >= total else "partial"
+
+
+def read_evals(run_dir: Path) -> list[dict]:
+    path = run_dir / "eval.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def summarize(label: str, seed: int, run_dir: Path, target: float) -> dict:
+    evals = read_evals(run_dir)
+    hit = next((e for e in evals if e["mean_score"] >= target), None)
+    scores = [e["mean_score"] for e in evals if not math.isnan(e["mean_score"])]
+    return {
+        "config": label, "seed": seed,
+        "minutes_to_target": hit["minutes"] if hit else math.nan,
+        "agent_steps_to_target": int(hit["agent_steps"]) if hit else None,
+        "final_score": scores[-1] if scores else math.nan,
+        "best_score": max(scores) if scores else math.nan,
+        "agent_steps": int(evals[-1]["agent_steps"]) if evals else 0,
+        "minutes": evals[-1]["minutes"] if evals else math.nan,
+        "status": run_status(run_dir) if run_dir.exists() else "new",
+    }
+
+
+def _cell(value) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.1f}"
+    return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
+
+
+def write_table(out: Path, rows: list[dict], target: float) -> str:
+    """``sweep.csv`` and ``sweep.md``; returns the Markdown."""
+    def write_csv(f):
+        text = [",".join(TABLE_COLUMNS)]
+        for r in rows:
+            text.append(",".join("" if r[c] is None else str(r[c]) for c in TABLE_COLUMNS))
+        f.write(("\n".join(text) + "\n").encode())
+
+    atomic_write(out / "sweep.csv", write_csv)
+    lines = [f"| config | seed | minutes to +{target:g} | agent steps to +{target:g} | final score | best score | "
+             f"agent steps | minutes | status |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| " + " | ".join(_cell(r[c]) for c in TABLE_COLUMNS) + " |" for r in rows]
+    lines += ["", f"| config | seeds | reached +{target:g} | median minutes to +{target:g} |", "|---|---|---|---|"]
+    for label in dict.fromkeys(r["config"] for r in rows):
+        mine = [r for r in rows if r["config"] == label]
+        hits = [r["minutes_to_target"] for r in mine if not math.isnan(r["minutes_to_target"])]
+        # Unreached seeds count as slower than any reached one: the median is only given when it is a reached one.
+        ordered = sorted(hits) + [math.inf] * (len(mine) - len(hits))
+        median = statistics.median_low(ordered) if ordered else math.nan
+        lines.append(f"| {label} | {len(mine)} | {len(hits)} of {len(mine)} | "
+                     f"{_cell(median) if math.isfinite(median) else '- (not reached by half)'} |")
+    text = "\n".join(lines) + "\n"
+    atomic_write(out / "sweep.md", lambda f: f.write(text.encode()))
+    return text
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    plan = [(label, flags, seed, args.out / f"{label}-seed{seed}") for label, flags in args.configs for seed in args.seeds]
+    try:
+        for label, flags, seed, run_dir in plan:
+            if args.report_only:
+                break
+            status = run_status(run_dir) if run_dir.exists() else "new"
+            if status == "done":
+                print(f"[sweep] {run_dir.name}: done, not run again", file=sys.stderr)
+                continue
+            if status == "partial":
+                cmd = ["--resume", str(run_dir)]
+            elif run_dir.exists() and any(run_dir.iterdir()):
+                # Started but killed before its first checkpoint: nothing to resume, start it again.
+                shutil.rmtree(run_dir)
+                cmd = ["--out", str(run_dir), "--seed", str(seed), *flags, *args.common]
+            else:
+                cmd = ["--out", str(run_dir), "--seed", str(seed), *flags, *args.common]
+            print(f"[sweep] {run_dir.name}: python -m train.run {shlex.join(cmd)}", file=sys.stderr)
+            proc = subprocess.run([sys.executable, "-m", "train.run", *cmd])
+            if proc.returncode != 0:
+                print(f"[sweep] {run_dir.name} failed (exit {proc.returncode}); the table has what ran", file=sys.stderr)
+                break
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    rows = [summarize(label, seed, run_dir, args.target) for label, _, seed, run_dir in plan]
+    print(write_table(args.out, rows, args.target))
+    print(f"table: {args.out / 'sweep.md'} and {args.out / 'sweep.csv'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
