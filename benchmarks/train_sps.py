@@ -103,15 +103,13 @@ class JaxpongVariant:
         self.name = name
         self.config = Config(num_envs=num_envs, chunk_steps=chunk_steps, buffer_size=buffer_size,
                              learning_starts=learning_starts, train_every=train_every, gif_frames=0)
-        original = train_loop.NatureQNetwork, train_loop.make_update
+        original = train_loop.NatureQNetwork
         try:
             if network is not None:
-                # The update as it was with that network: target and online passes over next_obs apart.
                 train_loop.NatureQNetwork = network
-                train_loop.make_update = functools.partial(original[1], stack_next=False)
             self.trainer = make_train(self.config)
         finally:
-            train_loop.NatureQNetwork, train_loop.make_update = original
+            train_loop.NatureQNetwork = original
         t0 = time.perf_counter()
         self.state = jax.block_until_ready(self.trainer.init(jax.random.PRNGKey(0)))
         self.init_s = time.perf_counter() - t0

@@ -6,10 +6,8 @@ JAX variants (``--variants``), each ``NETWORK:MODE``:
 * NETWORK ``trainer`` ``train.network.NatureQNetwork`` as the trainer builds it (ShiftConv layers:
   space-to-depth, one product with every tap's weights, the taps' outputs added at their offsets,
   a hand-written VJP);
-  ``trainer-unstacked`` the same with the target and online passes over next_obs as two calls
-  (``make_update(stack_next=False)``);
-  ``patch``   the update before ShiftConv: ``PatchConv`` layers (space-to-depth + slices + one product,
-  autodiff's gradient), unstacked passes;
+  ``patch``   the network before ShiftConv: ``PatchConv`` layers (space-to-depth + slices + one
+  product, autodiff's gradient);
   ``shift1-patch``, ``shift1-cvjp``, ``shift12-patch``, ``shift12-cvjp``, ``shift``: ShiftConv for
   layer 1 (and 2), the rest PatchConv or ``cvjp``'s convolution (``LAYER_MIXES``);
   ``linen``   the same network with ``flax.linen.Conv`` (XLA convolutions), NHWC;
@@ -301,7 +299,7 @@ LAYER_MIXES = {
 def make_network(name):
     if name == "cvjp":
         return CanonicalConvQNetwork(num_actions=NUM_ACTIONS)
-    if name in ("trainer", "trainer-unstacked"):
+    if name == "trainer":
         return NatureQNetwork(num_actions=NUM_ACTIONS)
     if name in LAYER_MIXES:
         return NatureQNetwork(num_actions=NUM_ACTIONS, convs=LAYER_MIXES[name])
@@ -331,10 +329,7 @@ class JaxVariant:
         net_name, self.mode = name.split(":")
         network = make_network(net_name)
         optimizer = make_optimizer(LR, ADAM_EPS, MAX_GRAD_NORM)
-        # "patch" is the whole update as it was before ShiftConv: its network and separate target and
-        # online passes over next_obs; "unstacked" networks keep the separate passes too.
-        stack_next = not (net_name == "patch" or net_name.endswith("-unstacked"))
-        update = make_update(network.apply, optimizer, True, HUBER, stack_next=stack_next)
+        update = make_update(network.apply, optimizer, True, HUBER)
         b = batches_np["obs"].shape[1]
         params = network.init(jax.random.PRNGKey(0), jnp.zeros((1, 4, 84, 84), jnp.uint8))
         self.carry = (params, jax.tree_util.tree_map(jnp.copy, params), optimizer.init(params))

@@ -521,7 +521,8 @@ def test_repeat_action_probability_reaches_the_training_env():
 
 def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path):
     out = tmp_path / "sweep"
-    common = ["--", *TINY, "--total-steps", "256", "--eval-every", "128", "--gif-frames", "0", "--no-progress"]
+    tiny = [a for i, a in enumerate(TINY) if "--seed" not in TINY[max(i - 1, 0) : i + 1]]  # the sweep sets the seed
+    common = ["--", *tiny, "--total-steps", "128", "--eval-every", "128", "--gif-frames", "0", "--no-progress"]
     cmd = [sys.executable, "-m", "train.sweep", "--out", str(out), "--seeds", "0", "1", "--target", "-21",
            "--config", "a=--learning-rate 2e-4", *common]
     proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=900)
@@ -544,3 +545,6 @@ def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path)
     bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--config", "b=--seed 3"],
                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--", "--seed", "3"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from train.checkpoint import atomic_write
 
+RESERVED = ("--out", "--resume", "--seed")
 TABLE_COLUMNS = ("config", "seed", "minutes_to_target", "agent_steps_to_target", "final_score", "best_score",
                  "agent_steps", "minutes", "status")
 
@@ -45,6 +46,9 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     args.common = args.common[1:] if args.common[:1] == ["--"] else args.common
     args.configs = [parse_config(text) for text in (args.config or ["default="])]
+    for reserved in RESERVED:
+        if reserved in args.common:
+            p.error(f"{reserved} is set by the sweep; it cannot be one of the flags after '--'")
     labels = [label for label, _ in args.configs]
     if len(set(labels)) != len(labels):
         p.error(f"--config labels must differ, got {labels}")
@@ -57,7 +61,7 @@ def parse_config(text: str) -> tuple[str, list[str]]:
         raise SystemExit(f"error: invalid --config {text!r}: expected LABEL=FLAGS with a label of letters, digits, "
                          f"'-', '_' or '.' (e.g. 'lr2e-4=--learning-rate 2e-4')")
     flags = shlex.split(flags)
-    for reserved in ("--out", "--resume", "--seed"):
+    for reserved in RESERVED:
         if reserved in flags:
             raise SystemExit(f"error: invalid --config {text!r}: {reserved} is set by the sweep")
     return label, flags
@@ -150,9 +154,9 @@ def main(argv=None) -> int:
             elif run_dir.exists() and any(run_dir.iterdir()):
                 # Started but killed before its first checkpoint: nothing to resume, start it again.
                 shutil.rmtree(run_dir)
-                cmd = ["--out", str(run_dir), "--seed", str(seed), *flags, *args.common]
+                cmd = [*flags, *args.common, "--out", str(run_dir), "--seed", str(seed)]
             else:
-                cmd = ["--out", str(run_dir), "--seed", str(seed), *flags, *args.common]
+                cmd = [*flags, *args.common, "--out", str(run_dir), "--seed", str(seed)]
             print(f"[sweep] {run_dir.name}: python -m train.run {shlex.join(cmd)}", file=sys.stderr)
             proc = subprocess.run([sys.executable, "-m", "train.run", *cmd])
             if proc.returncode != 0:

@@ -38,24 +38,12 @@ def td_targets(returns, discounts, q_next_target, q_next_online=None):
     return returns + discounts * jnp.take_along_axis(q_next_target, best[:, None], axis=-1)[:, 0]
 
 
-def make_loss(apply_fn, double_dqn: bool, huber_delta: float, stack_next: bool = True):
-    """``loss(params, target_params, batch) -> (mean Huber TD loss, mean Q of the actions taken)``.
-
-    ``stack_next``: with Double DQN, the target and online networks' passes over ``next_obs`` are one
-    call over the two parameter sets stacked (vmap), which XLA runs as products twice as wide (an
-    update measured 10% faster on a 2-core CPU); the result is the same up to float rounding."""
-
-    def next_values(params, target_params, next_obs):
-        if not double_dqn:
-            return apply_fn(target_params, next_obs), None
-        if not stack_next:
-            return apply_fn(target_params, next_obs), apply_fn(params, next_obs)
-        both = jax.tree_util.tree_map(lambda t, p: jnp.stack([t, p]), target_params, jax.lax.stop_gradient(params))
-        q = jax.vmap(apply_fn, in_axes=(0, None))(both, next_obs)
-        return q[0], q[1]
+def make_loss(apply_fn, double_dqn: bool, huber_delta: float):
+    """``loss(params, target_params, batch) -> (mean Huber TD loss, mean Q of the actions taken)``."""
 
     def loss_fn(params, target_params, batch):
-        q_next_target, q_next_online = next_values(params, target_params, batch["next_obs"])
+        q_next_target = apply_fn(target_params, batch["next_obs"])
+        q_next_online = apply_fn(params, batch["next_obs"]) if double_dqn else None
         targets = td_targets(batch["returns"], batch["discounts"], q_next_target, q_next_online)
         targets = jax.lax.stop_gradient(targets)
         q = apply_fn(params, batch["obs"])
@@ -66,15 +54,14 @@ def make_loss(apply_fn, double_dqn: bool, huber_delta: float, stack_next: bool =
     return loss_fn
 
 
-def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float, shards: Shards = Shards(),
-                stack_next: bool = True):
+def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float, shards: Shards = Shards()):
     """``update(params, target_params, opt_state, batch) -> (params, opt_state, loss, q_taken_mean)``.
 
     Sharded, every device gets the whole batch, computes the loss on its slice, and the gradients
     (means over equal slices) are averaged across devices: the gradient of the whole batch's mean
     loss, so every device applies the same step to its copy of the parameters.
     """
-    loss_fn = make_loss(apply_fn, double_dqn, huber_delta, stack_next)
+    loss_fn = make_loss(apply_fn, double_dqn, huber_delta)
 
     def update(params, target_params, opt_state, batch):
         batch = jax.tree_util.tree_map(shards.take, batch)
