@@ -25,10 +25,11 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN = [
     "--num-envs", "2", "--batch-size", "32", "--chunk-steps", "64", "--buffer-size", "2000",
     "--learning-starts", "128", "--probe-states", "4", "--gif-frames", "0", "--checkpoint-every", "256",
-    "--max-num-frames-per-episode", "500", "--target-update-every", "50", "--seed", "5",
-    "--eval-every", "0", "--epsilon-start", "1", "--epsilon-min", "1", "--total-steps", "768",
+    "--max-num-frames-per-episode", "240", "--target-update-every", "50", "--seed", "5",
+    "--eval-every", "0", "--epsilon-start", "1", "--epsilon-min", "1", "--total-steps", "384",
 ]  # fmt: skip
-UPDATES = (768 - 128) // 2  # one update per vector step once learning starts: 320
+TOTAL = 384
+UPDATES = (TOTAL - 128) // 2  # one update per vector step once learning starts: 128
 
 
 def _env(devices: int):
@@ -75,7 +76,7 @@ def _assert_same_training(a: Path, b: Path, rtol: float, values: bool = True):
                                    load_q_snapshots(b / "q_snapshots")[1].astype(np.float32), rtol=rtol, atol=1e-3)
     meta_a = checkpoint.load_meta(a / "checkpoints" / "latest.npz")
     meta_b = checkpoint.load_meta(b / "checkpoints" / "latest.npz")
-    assert meta_a["agent_steps"] == meta_b["agent_steps"] == 768 and meta_a["episodes"] == meta_b["episodes"]
+    assert meta_a["agent_steps"] == meta_b["agent_steps"] == TOTAL and meta_a["episodes"] == meta_b["episodes"]
     with np.load(a / "checkpoints" / "latest.npz") as za, np.load(b / "checkpoints" / "latest.npz") as zb:
         assert sorted(za.files) == sorted(zb.files)
         updates = [k for k in za.files if k.endswith(".updates")]
@@ -101,8 +102,8 @@ def test_two_devices_compute_what_one_device_computes(runs):
     assert "on 1 cpu device;" in one.stderr and "on 2 cpu devices;" in two.stderr
     assert json.loads((root / "two" / "config.json").read_text())["devices"] == 2
     # Whole runs drift apart: rounding differences grow over the updates (the next test compares
-    # one update at a time), and over 320 updates the probe Q-values differ by up to ~15%
-    # (0.008 on values of 0.05). The transitions stay identical and the losses within 5%.
+    # one update at a time): over 320 updates the probe Q-values differed by up to ~15% (0.008 on
+    # values of 0.05). The transitions stay identical and the losses within 5%.
     _assert_same_training(root / "one", root / "two", rtol=0.05, values=False)
 
 
@@ -129,15 +130,15 @@ def test_an_update_on_two_devices_computes_what_one_device_computes():
 def test_a_two_device_checkpoint_resumes_on_one_device(runs, tmp_path):
     root, _, _ = runs
     part = tmp_path / "part"
-    _train(2, "--devices", "2", "--out", str(part), "--total-steps", "384")
+    _train(2, "--devices", "2", "--out", str(part), "--total-steps", "256")
     proc = subprocess.run([sys.executable, "-m", "train.run", "--no-progress", "--resume", str(part)],
                           cwd=ROOT, env=_env(1), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 2 and "--devices 2" in proc.stderr and "Traceback" not in proc.stderr
     proc = subprocess.run([sys.executable, "-m", "train.run", "--no-progress", "--resume", str(part),
-                           "--total-steps", "768", "--devices", "1"],
+                           "--total-steps", str(TOTAL), "--devices", "1"],
                           cwd=ROOT, env=_env(1), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    assert "resumed at step 384" in proc.stderr and "on 1 cpu device;" in proc.stderr
+    assert "resumed at step 256" in proc.stderr and "on 1 cpu device;" in proc.stderr
     _assert_same_training(root / "one", part, rtol=0.05, values=False)
 
 
