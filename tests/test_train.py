@@ -122,16 +122,20 @@ def test_double_dqn_targets_by_hand():
     np.testing.assert_allclose(np.asarray(out), [0.5 + 0.9 * 1.0])
 
 
-def test_one_update_lowers_the_loss_on_a_fixed_batch():
-    rng = np.random.default_rng(0)
-    net = NatureQNetwork(num_actions=3)
-    batch = {
-        "obs": jnp.asarray(rng.integers(0, 256, (32, 4, 84, 84), dtype=np.uint8)),
-        "next_obs": jnp.asarray(rng.integers(0, 256, (32, 4, 84, 84), dtype=np.uint8)),
-        "actions": jnp.asarray(rng.integers(0, 3, 32), jnp.int32),
-        "returns": jnp.asarray(rng.normal(size=32), jnp.float32),
-        "discounts": jnp.full(32, 0.97, jnp.float32),
+def _random_batch(rng, n):
+    """A replay batch of ``n`` uniform-noise transitions, 3 actions."""
+    return {
+        "obs": jnp.asarray(rng.integers(0, 256, (n, 4, 84, 84), dtype=np.uint8)),
+        "next_obs": jnp.asarray(rng.integers(0, 256, (n, 4, 84, 84), dtype=np.uint8)),
+        "actions": jnp.asarray(rng.integers(0, 3, n), jnp.int32),
+        "returns": jnp.asarray(rng.normal(size=n), jnp.float32),
+        "discounts": jnp.full(n, 0.97, jnp.float32),
     }
+
+
+def test_one_update_lowers_the_loss_on_a_fixed_batch():
+    net = NatureQNetwork(num_actions=3)
+    batch = _random_batch(np.random.default_rng(0), 32)
     params = net.init(jax.random.PRNGKey(0), batch["obs"][:1])
     optimizer = make_optimizer(1e-4, 1.5e-4, 10.0)
     update = jax.jit(make_update(net.apply, optimizer, double_dqn=True, huber_delta=1.0))
@@ -221,14 +225,7 @@ def test_the_network_and_its_update_gradient_equal_the_flax_conv_network():
     gradient of the DQN loss (Double DQN targets from a separate target network)."""
     from train.update import make_loss
 
-    rng = np.random.default_rng(2)
-    batch = {
-        "obs": jnp.asarray(rng.integers(0, 256, (8, 4, 84, 84), dtype=np.uint8)),
-        "next_obs": jnp.asarray(rng.integers(0, 256, (8, 4, 84, 84), dtype=np.uint8)),
-        "actions": jnp.asarray(rng.integers(0, 3, 8), jnp.int32),
-        "returns": jnp.asarray(rng.normal(size=8), jnp.float32),
-        "discounts": jnp.full(8, 0.97, jnp.float32),
-    }
+    batch = _random_batch(np.random.default_rng(2), 8)
     net, reference = NatureQNetwork(num_actions=3), _flax_conv_network(3)
     params = net.init(jax.random.PRNGKey(0), batch["obs"][:1])
     target = net.init(jax.random.PRNGKey(1), batch["obs"][:1])

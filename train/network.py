@@ -84,6 +84,12 @@ def _shift_conv_bwd(t, residuals, g):
 shift_conv.defvjp(_shift_conv_fwd, _shift_conv_bwd)
 
 
+def _kernel_and_bias(module: nn.Module, k: int, c: int, features: int):
+    """The (k, k, c, features) kernel and bias every convolution here declares, as ``nn.Conv`` does."""
+    kernel = module.param("kernel", nn.initializers.lecun_normal(), (k, k, c, features))
+    return kernel, module.param("bias", nn.initializers.zeros, (features,))
+
+
 class ShiftConv(nn.Module):
     """A VALID-padded strided 2-D convolution, NHWC, kernel (k, k, in, out) like ``nn.Conv``:
     space-to-depth, then ``shift_conv``."""
@@ -97,8 +103,7 @@ class ShiftConv(nn.Module):
         *_, h, w, c = x.shape
         k, s = self.kernel_size, self.stride
         _check_folds(k, s, h, w, "ShiftConv")
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
-        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        kernel, bias = _kernel_and_bias(self, k, c, self.features)
         return shift_conv(space_to_depth(x, s), fold_taps(kernel, s), k // s) + bias
 
 
@@ -134,8 +139,7 @@ class FrameConv(nn.Module):
         *_, c, h, w = frames.shape
         k, s = self.kernel_size, self.stride
         _check_folds(k, s, h, w, "FrameConv")
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
-        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        kernel, bias = _kernel_and_bias(self, k, c, self.features)
         return shift_conv(frames_to_depth(frames, s), fold_frame_taps(kernel, s), k // s) + bias
 
 
@@ -152,8 +156,7 @@ class PatchConv(nn.Module):
         *lead, h, w, c = x.shape
         k, s = self.kernel_size, self.stride
         _check_folds(k, s, h, w, "PatchConv")
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c, self.features))
-        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        kernel, bias = _kernel_and_bias(self, k, c, self.features)
         t = k // s
         x = space_to_depth(x, s)
         oh, ow = x.shape[-3] - t + 1, x.shape[-2] - t + 1
