@@ -528,7 +528,7 @@ def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path)
         rows = list(csv.DictReader(f))
     assert [(r["config"], r["seed"], r["status"]) for r in rows] == [("a", "0", "done"), ("a", "1", "done")]
     for r in rows:
-        run = out / f"a-seed{r['seed']}"
+        run = out / "a" / f"seed{r['seed']}"
         config = json.loads((run / "config.json").read_text())
         assert config["seed"] == int(r["seed"]) and config["learning_rate"] == 2e-4
         with open(run / "eval.csv", newline="") as f:

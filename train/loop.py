@@ -81,6 +81,7 @@ class Trainer:
     greedy_action: object  # (params, obs) -> actions
     mesh: object  # jax.sharding.Mesh over the run's devices, axis "data"
     state_specs: object  # TrainState of PartitionSpecs (a prefix of the state's tree)
+    agents: int = 0  # 0: one agent; K: a population, every state leaf with a leading axis of K
 
     @property
     def agent_steps_per_chunk(self) -> int:
@@ -95,6 +96,14 @@ class Trainer:
             lambda spec, sub: jax.tree_util.tree_map(lambda _: NamedSharding(self.mesh, spec), sub),
             self.state_specs, state, is_leaf=lambda x: isinstance(x, P))
 
+    def agent_state(self, state, k: int):
+        """Agent ``k``'s state out of a population's (a one-agent trainer's state)."""
+        return jax.tree_util.tree_map(lambda x: x[k], state)
+
+    def agent_outputs(self, outputs, k: int):
+        """Agent ``k``'s part of a population chunk's outputs (steps first, as a one-agent chunk's)."""
+        return jax.tree_util.tree_map(lambda x: x[:, k], outputs)
+
     def train(self, rng):
         """Every chunk in one call: ``(final_state, stacked outputs)``."""
 
@@ -104,14 +113,24 @@ class Trainer:
         return jax.lax.scan(body, self.init(rng), None, length=self.num_chunks())
 
 
-def make_train(config: Config) -> Trainer:
+def make_train(config: Config, agents: int = 0) -> Trainer:
+    """The trainer of one agent (``agents=0``), or of a population of ``agents`` independent agents
+    in one jitted program: every state leaf gets a leading agent axis, ``init`` takes one key per
+    agent (shape ``(agents, 2)``) and a chunk's outputs are ``(chunk_steps, agents, ...)``. Agent
+    ``k`` computes what a one-agent trainer computes from key ``k`` (up to float rounding of the
+    batched products), so a population runs seeds side by side; on one device only."""
     config.validate()
+    if agents < 0:
+        raise ValueError(f"invalid agents {agents}: must be >= 0 (0 = one agent, no agent axis)")
     env, env_params = config.make_env()
     if len(env.observation_shape) != 3:
         raise ValueError(f"--env {config.env} gives observations of shape {env.observation_shape}; "
                          f"the Nature CNN needs a frame stack (stack, height, width) such as PongDQN-v0")
     n, a = config.num_envs, env.num_actions
-    mesh = make_mesh(config.devices)
+    mesh = make_mesh(config.devices if not agents else 1)
+    if agents and config.devices > 1:
+        raise ValueError(f"invalid --devices {config.devices} for a population of {agents} agents: "
+                         f"a population runs on one device (--devices 1)")
     for name in ("num_envs", "batch_size"):
         if getattr(config, name) % mesh.size:
             raise ValueError(f"invalid --{name.replace('_', '-')} {getattr(config, name)}: must split evenly "
@@ -169,39 +188,21 @@ def make_train(config: Config) -> Trainer:
         frac = jnp.minimum((state.vector_steps + 1) * n / max(config.epsilon_decay_steps, 1), 1.0)
         return jnp.float32(config.epsilon_start + frac * (config.epsilon_min - config.epsilon_start))
 
-    def maybe_update(state: TrainState, key, done):
-        """The step's update, if due, and the number of episodes that ended on all devices.
-
-        A sharded step has exactly two collectives, one after the other: the batch (with the episode
-        count) and the gradients. XLA:CPU runs each device's collectives on a shared thread pool,
-        and two devices waiting at different collectives can hold every thread (a deadlock seen on
-        2 cores), so the step never leaves two collectives free to run at once.
-        """
-        ready = (
+    def ready_to_update(state: TrainState):
+        return (
             (state.vector_steps % config.train_every == 0)
             & (state.vector_steps * n >= config.learning_starts)
             & replay.can_sample(state.buffer, config.n_step)
         )
-        # Sampled every step (a few gathers) so that the cond below carries only the learner's
-        # arrays: a cond over the whole state would copy the replay buffer.
-        batch = replay.sample(state.buffer, key, config.batch_size, config.n_step, config.gamma, shards)
-        batch, finished = shards.combine((batch, done.sum().astype(jnp.int32)))
 
-        def do(learner):
-            params, target_params, opt_state, updates = learner
-            params, opt_state, loss, _ = update(params, target_params, opt_state, batch)
-            updates = updates + 1
-            copy = updates % config.target_update_every == 0
-            target_params = jax.tree_util.tree_map(lambda p, t: jnp.where(copy, p, t), params, target_params)
-            return (params, target_params, opt_state, updates), loss
+    def act(state: TrainState):
+        """One agent's vector step: act, step the envs, write the replay buffer, draw the batch.
 
-        learner = (state.params, state.target_params, state.opt_state, state.updates)
-        learner, loss = jax.lax.cond(ready, do, lambda l: (l, jnp.float32(jnp.nan)), learner)
-        params, target_params, opt_state, updates = learner
-        state = state.replace(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
-        return state, loss, ready, finished
-
-    def step(state: TrainState, _):
+        A sharded step has exactly two collectives, one after the other: the batch (with the episode
+        count) here and the gradients in ``learn``. XLA:CPU runs each device's collectives on a
+        shared thread pool, and two devices waiting at different collectives can hold every thread
+        (a deadlock seen on 2 cores), so the step never leaves two collectives free to run at once.
+        """
         rng, k_explore, k_random, k_env, k_update = jax.random.split(state.rng, 5)
         q = network.apply(state.params, state.obs)
         q_best = q.max(axis=-1)
@@ -211,8 +212,23 @@ def make_train(config: Config) -> Trainer:
         done = info["done"]
         buffer = replay.add(state.buffer, state.obs, actions, reward * config.reward_scale, done, state.first)
         state = state.replace(env_state=env_state, obs=obs, first=done, buffer=buffer, rng=rng)
-        state, loss, updated, finished = maybe_update(state, k_update, done)
+        # Sampled every step (a few gathers) so that the cond in ``step`` carries only the learner's
+        # arrays: a cond over the whole state would copy the replay buffer.
+        batch = replay.sample(state.buffer, k_update, config.batch_size, config.n_step, config.gamma, shards)
+        batch, finished = shards.combine((batch, done.sum().astype(jnp.int32)))
+        return state, (q_best, info, batch, finished, ready_to_update(state))
 
+    def learn(learner, batch):
+        params, target_params, opt_state, updates = learner
+        params, opt_state, loss, _ = update(params, target_params, opt_state, batch)
+        updates = updates + 1
+        copy = updates % config.target_update_every == 0
+        target_params = jax.tree_util.tree_map(lambda p, t: jnp.where(copy, p, t), params, target_params)
+        return (params, target_params, opt_state, updates), loss
+
+    def record(state: TrainState, q_best, info, loss, updated, finished):
+        """One agent's episode statistics after the step; epsilon and counters move on."""
+        done = info["done"]
         acc = state.acc
         loss_add = jnp.where(updated, loss, 0.0)
         acc = EpisodeAccumulators(
@@ -223,12 +239,6 @@ def make_train(config: Config) -> Trainer:
         )
         length = info["episode"]["length"]
         epsilon = epsilon_after(state, finished)
-        probe_q = jax.lax.cond(
-            finished > 0,
-            lambda p: network.apply(p, state.probe_obs),
-            lambda p: jnp.zeros((config.probe_states, a), jnp.float32),
-            state.params,
-        )
         out = {
             "done": done,
             "total_reward": info["episode"]["return"],
@@ -238,7 +248,6 @@ def make_train(config: Config) -> Trainer:
             "max_q": acc.q_max,
             "loss": jnp.where(acc.loss_count > 0, acc.loss_sum / jnp.maximum(acc.loss_count, 1), jnp.nan),
             "epsilon": jnp.broadcast_to(state.epsilon, (local_n,)),
-            "probe_q": probe_q,
             "nan_loss": updated & ~jnp.isfinite(loss),
         }
         fresh = _zero_acc(local_n)
@@ -248,6 +257,29 @@ def make_train(config: Config) -> Trainer:
             epsilon=epsilon,
             vector_steps=state.vector_steps + 1,
             episodes=state.episodes + finished.astype(jnp.int32),
+        )
+        return state, out
+
+    # One agent, or ``agents`` of them as a leading axis of every state leaf. The population's agents
+    # step in lock-step and share the config, so whether to update (a function of the step count)
+    # is the same for all of them. The two conds take their predicate over all agents: a vmapped
+    # cond would run both branches, i.e. an update and a probe pass on every step.
+    each = jax.vmap if agents else (lambda f: f)
+    anyone = jnp.any if agents else (lambda x: x)
+
+    def step(state: TrainState, _):
+        state, (q_best, info, batch, finished, ready) = each(act)(state)
+        learner = (state.params, state.target_params, state.opt_state, state.updates)
+        no_loss = jnp.full(ready.shape, jnp.nan, jnp.float32)
+        learner, loss = jax.lax.cond(anyone(ready), each(learn), lambda l, b: (l, no_loss), learner, batch)
+        params, target_params, opt_state, updates = learner
+        state = state.replace(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
+        state, out = each(record)(state, q_best, info, loss, ready, finished)
+        out["probe_q"] = jax.lax.cond(
+            anyone(finished > 0),
+            each(lambda p, obs: network.apply(p, obs)),
+            lambda p, obs: jnp.zeros(obs.shape[:-3] + (a,), jnp.float32),
+            state.params, state.probe_obs,
         )
         return state, out
 
@@ -265,11 +297,16 @@ def make_train(config: Config) -> Trainer:
                              vector_steps=P(), updates=P(), episodes=P())
     per_env = {k: steps_env_axis for k in ("done", "total_reward", "score", "length", "mean_q", "max_q", "loss", "epsilon")}
     out_specs = per_env | {"probe_q": P(), "nan_loss": P()}
-    # check_vma off: replicated values (parameters after the averaged update, epsilon after the
-    # summed episode count) are equal on every device by construction, which the checker cannot see.
-    sharded_init = jax.shard_map(init, mesh=mesh, in_specs=P(), out_specs=state_specs, check_vma=False)
-    sharded_chunk = jax.shard_map(run_chunk, mesh=mesh, in_specs=(state_specs,), out_specs=(state_specs, out_specs),
-                                  check_vma=False)
+    if agents:
+        # One device: the agent axis is vmapped, nothing is sharded.
+        state_specs = jax.tree_util.tree_map(lambda _: P(), state_specs, is_leaf=lambda x: isinstance(x, P))
+        init_fn, chunk_fn = jax.vmap(init), run_chunk
+    else:
+        # check_vma off: replicated values (parameters after the averaged update, epsilon after the
+        # summed episode count) are equal on every device by construction, which the checker cannot see.
+        init_fn = jax.shard_map(init, mesh=mesh, in_specs=P(), out_specs=state_specs, check_vma=False)
+        chunk_fn = jax.shard_map(run_chunk, mesh=mesh, in_specs=(state_specs,), out_specs=(state_specs, out_specs),
+                                 check_vma=False)
 
     return Trainer(
         config=config,
@@ -277,11 +314,12 @@ def make_train(config: Config) -> Trainer:
         env_params=env_params,
         vector_env=venv,
         network=network,
-        init=jax.jit(sharded_init),
-        run_chunk=jax.jit(sharded_chunk, donate_argnums=0),
+        init=jax.jit(init_fn),
+        run_chunk=jax.jit(chunk_fn, donate_argnums=0),
         greedy_action=jax.jit(greedy_action),
         mesh=mesh,
         state_specs=state_specs,
+        agents=agents,
     )
 
 

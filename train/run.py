@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
+import os
 import sys
 import time
 from datetime import datetime
@@ -39,7 +41,10 @@ class RunError(Exception):
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="python -m train.run", description=__doc__.split("\n\n")[0])
     add_arguments(parser)
-    parser.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<timestamp>)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
+                        help="a population: one agent per seed, all in one jitted program (vmapped), each "
+                             "writing an ordinary run directory OUT/seed<k>; on one device")
+    parser.add_argument("--out", type=Path, default=None, help="run directory, or a population's (default: runs/<timestamp>)")
     parser.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per chunk instead)")
     distributed.add_arguments(parser)
@@ -68,24 +73,50 @@ class Paths:
                    best=ckpt / "best.npz", params=ckpt / "params.npz")
 
 
-def _new_run(args) -> tuple[Paths, Config]:
+POPULATION_FILE = "population.json"  # in a population's directory: {"seeds": [...]}, one run directory per seed
+
+
+def agent_dir(root: Path, seed: int) -> Path:
+    return root / f"seed{seed}"
+
+
+def _check_seeds(seeds) -> list[int]:
+    seeds = list(seeds)
+    if len(set(seeds)) != len(seeds):
+        raise RunError(f"invalid --seeds {' '.join(map(str, seeds))}: seeds must differ")
+    if jax.process_count() > 1:
+        raise RunError("--seeds (a population in one program) runs in one process, on one device")
+    return seeds
+
+
+def _new_run(args) -> tuple[Path, list[Paths], list[Config], bool]:
+    population = args.seeds is not None
+    if population and args.seed is not None:
+        raise RunError("give --seed (one run) or --seeds (a population), not both")
     config = from_args(args)
     if args.out is None and jax.process_count() > 1:
         raise RunError("a multi-process run needs --out (a directory every process can reach)")
     root = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    paths = Paths.of(root)
+    if population:
+        seeds = _check_seeds(args.seeds)
+        configs = [dataclasses.replace(config, seed=s) for s in seeds]
+        runs = [Paths.of(agent_dir(root, s)) for s in seeds]
+    else:
+        configs, runs = [config], [Paths.of(root)]
     if distributed.is_writer():
         if root.exists() and (not root.is_dir() or any(root.iterdir())):
             raise RunError(f"--out {root} already exists and is not empty; pick another directory or --resume it")
         root.mkdir(parents=True, exist_ok=True)
-        atomic_write(paths.config, lambda f: f.write(config.to_json().encode()))
-    return paths, config
+        if population:
+            atomic_write(root / POPULATION_FILE, lambda f: f.write(json.dumps({"seeds": seeds}).encode()))
+        for paths, cfg in zip(runs, configs):
+            atomic_write(paths.config, lambda f, cfg=cfg: f.write(cfg.to_json().encode()))
+    return root, runs, configs, population
 
 
-def _resumed_run(args) -> tuple[Paths, Config]:
-    paths = Paths.of(args.resume)
+def _resumed_config(args, paths: Paths) -> Config:
     if not paths.config.is_file():
-        raise RunError(f"--resume {args.resume}: no config.json there; is it a run directory?")
+        raise RunError(f"--resume {args.resume}: no config.json in {paths.root}; is it a run directory?")
     try:
         saved = Config.load(paths.config)
     except ValueError as e:
@@ -98,14 +129,67 @@ def _resumed_run(args) -> tuple[Paths, Config]:
     config = from_args(args, base=saved)
     if config != saved and distributed.is_writer():
         atomic_write(paths.config, lambda f: f.write(config.to_json().encode()))
-    return paths, config
+    return config
 
 
-def _save_checkpoint(paths: Paths, state, meta: dict):
-    state = distributed.to_host(state)  # every process joins the gather; one writes
-    if distributed.is_writer():
-        checkpoint.save(paths.latest, state, meta)
+def _resumed_run(args) -> tuple[Path, list[Paths], list[Config], bool]:
+    root = args.resume
+    if args.seeds is not None:
+        raise RunError("--resume keeps the run's seeds; --seeds cannot be given with it")
+    marker = root / POPULATION_FILE
+    if not marker.is_file():
+        return root, [Paths.of(root)], [_resumed_config(args, Paths.of(root))], False
+    try:
+        seeds = _check_seeds(json.loads(marker.read_text())["seeds"])
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise RunError(f"--resume {root}: {marker} is not a population file ({type(e).__name__}: {e})") from None
+    runs = [Paths.of(agent_dir(root, s)) for s in seeds]
+    configs = [_resumed_config(args, paths) for paths in runs]
+    for paths, cfg, seed in zip(runs, configs, seeds):
+        if cfg.seed != seed or dataclasses.replace(cfg, seed=configs[0].seed) != configs[0]:
+            raise RunError(f"--resume {root}: {paths.config} is not seed {seed} of the population's one config")
+    return root, runs, configs, True
+
+
+def _commit_checkpoints(runs: list[Paths], states: list, metas: list[dict]):
+    """Every agent's ``latest.npz`` moves to the new step, or (killed part-way) none does.
+
+    Each agent's checkpoint is first written beside its ``latest.npz`` as ``latest.next.npz``; only
+    when all are written are they renamed over ``latest.npz``. ``_settle_checkpoints`` finishes or
+    discards an interrupted commit on resume.
+    """
+    for paths, state, meta in zip(runs, states, metas):
+        checkpoint.save(_next(paths), state, meta)
+    for paths in runs:
+        os.replace(_next(paths), paths.latest)
+    for paths, state, meta in zip(runs, states, metas):
         checkpoint.save(paths.params, {"params": state.params}, meta)
+
+
+def _next(paths: Paths) -> Path:
+    return paths.latest.with_name("latest.next.npz")
+
+
+def _settle_checkpoints(runs: list[Paths]) -> None:
+    """After a kill during ``_commit_checkpoints``: if every agent's new checkpoint was written
+    (some may already be renamed), finish the renames; otherwise drop the partial new ones."""
+    def step_of(path):
+        try:
+            return checkpoint.load_meta(path)["agent_steps"]
+        except CheckpointError:
+            return None
+
+    pending = [p for p in runs if _next(p).exists()]
+    if not pending:
+        return
+    newest = max(step_of(_next(p)) or -1 for p in pending)
+    complete = all(step_of(_next(p)) == newest if _next(p).exists() else
+                   (p.latest.exists() and step_of(p.latest) == newest) for p in runs)
+    for paths in pending:
+        if complete and step_of(_next(paths)) == newest:
+            os.replace(_next(paths), paths.latest)
+        else:
+            _next(paths).unlink()
 
 
 def _local_copy(replicated):
@@ -116,6 +200,69 @@ def _local_copy(replicated):
 def _recent(rows, key, n=10):
     vals = [r[key] for r in rows[-n:]]
     return float(np.mean(vals)) if vals else float("nan")
+
+
+class RunRecord:
+    """One run directory's records as the run goes: episode metrics, Q snapshots, greedy
+    evaluations and the best parameters. A population keeps one per agent."""
+
+    def __init__(self, paths: Paths, config: Config, writer: bool, meta: dict | None):
+        self.paths, self.config, self.writer = paths, config, writer
+        self.log = metrics.MetricsFile(paths.metrics, writable=writer)
+        self.evals = metrics.MetricsFile(paths.evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS, writable=writer)
+        self.log.truncate(meta["episodes"] if meta else 0)
+        self.evals.truncate(meta.get("evaluations", 0) if meta else 0)
+        if meta and writer:
+            metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
+        self.best_score = meta["best_score"] if meta else -math.inf
+        self.episodes = len(self.log.rows)
+
+    def add_chunk(self, out, done_steps: int):
+        rows, q = metrics.episodes_from_outputs(out, self.episodes, done_steps)
+        self.log.append(rows)
+        if self.writer:
+            metrics.save_q_snapshots(self.paths.snapshots, self.episodes, q)
+        self.episodes += len(rows)
+
+    def add_evaluation(self, done_steps: int, minutes: float, params, scores, finished, say):
+        scores = scores[finished]
+        row = {"agent_steps": done_steps, "minutes": minutes, "episodes": int(finished.sum()),
+               "mean_score": float(scores.mean()) if scores.size else math.nan,
+               "std_score": float(scores.std()) if scores.size else math.nan,
+               "min_score": float(scores.min()) if scores.size else math.nan,
+               "max_score": float(scores.max()) if scores.size else math.nan}
+        self.evals.append([row])
+        say(f"greedy mean score {row['mean_score']:+.2f} ± {row['std_score']:.2f} over {row['episodes']} episodes")
+        if scores.size and row["mean_score"] > self.best_score:
+            self.best_score = row["mean_score"]
+            if self.writer:
+                checkpoint.save(self.paths.best, {"params": params},
+                                {"agent_steps": done_steps, "episodes": self.episodes, "eval_mean_score": self.best_score})
+
+    def meta(self, done_steps: int, seconds: float) -> dict:
+        return {"agent_steps": done_steps, "episodes": self.episodes, "best_score": self.best_score,
+                "evaluations": len(self.evals.rows), "seconds": seconds}
+
+    def finish(self, trainer, params) -> list[tuple[str, Path]]:
+        """Figures and the greedy-play GIF; the run's outputs as (label, path)."""
+        paths, config = self.paths, self.config
+        figures = plots.draw_figures(self.log.rows, paths.plots)
+        outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics)]
+        if self.evals.rows:
+            figures.append(plots.draw_eval(self.evals.rows, paths.plots))
+            outputs.append(("greedy evaluations", paths.evals))
+        outputs += [("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
+                    ("parameters", paths.params)]
+        if paths.best.exists():
+            outputs.append(("best parameters (greedy evaluation)", paths.best))
+        outputs += [("figure", p) for p in figures]
+        if config.gif_frames > 0:
+            from train.play import record_game
+
+            frames = record_game(trainer.env, trainer.env_params, trainer.network, params, config.seed,
+                                 max(config.gif_frames // 4, 1))
+            outputs.append(("greedy play GIF", plots.write_gif(frames, paths.plots / "greedy_play.gif")))
+        return outputs
 
 
 def main(argv=None) -> int:
@@ -135,35 +282,41 @@ def run(args) -> int:
     from train.loop import make_train  # imports jax-heavy modules after argument errors are out
 
     writer = distributed.is_writer()
-    paths, config = _resumed_run(args) if args.resume else _new_run(args)
-    trainer = make_train(config)
-    key = jax.random.PRNGKey(config.seed)
+    root, runs, configs, population = _resumed_run(args) if args.resume else _new_run(args)
+    config = configs[0]
+    trainer = make_train(config, agents=len(configs) if population else 0)
+    keys = [jax.random.PRNGKey(c.seed) for c in configs]
+    key = jax.numpy.stack(keys) if population else keys[0]
     started = time.perf_counter()
     if args.resume:
-        if not paths.latest.exists():
-            raise RunError(f"--resume {paths.root}: no checkpoint yet ({paths.latest} missing); start the run again")
+        _settle_checkpoints(runs)
+        for paths in runs:
+            if not paths.latest.exists():
+                raise RunError(f"--resume {root}: no checkpoint yet ({paths.latest} missing); start the run again")
         template = jax.eval_shape(trainer.init, key)
-        state, meta = checkpoint.load(paths.latest, template)
+        if population:
+            one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), template)
+            loaded = [checkpoint.load(paths.latest, one) for paths in runs]
+            steps = {m["agent_steps"] for _, m in loaded}
+            if len(steps) > 1:
+                raise RunError(f"--resume {root}: the agents' checkpoints are at different steps {sorted(steps)}")
+            state = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *[s for s, _ in loaded])
+            del loaded[:]  # the stacked copy is the one kept (a replay buffer each)
+            metas = [checkpoint.load_meta(paths.latest) for paths in runs]
+        else:
+            state, meta = checkpoint.load(runs[0].latest, template)
+            metas = [meta]
         state = distributed.to_devices(state, trainer.state_shardings(template))
-        log = metrics.MetricsFile(paths.metrics, writable=writer)
-        log.truncate(meta["episodes"])
-        evals = metrics.MetricsFile(paths.evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS, writable=writer)
-        evals.truncate(meta.get("evaluations", 0))
-        if writer:
-            metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
-        best_score = meta["best_score"]
-        earlier_seconds = meta.get("seconds", 0.0)
+        earlier_seconds = metas[0].get("seconds", 0.0)
     else:
+        metas = [None] * len(runs)
         state = trainer.init(key)
-        log = metrics.MetricsFile(paths.metrics, writable=writer)
-        log.truncate(0)
-        evals = metrics.MetricsFile(paths.evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS, writable=writer)
-        evals.truncate(0)
         probe_obs = distributed.to_host(state.probe_obs)
         if writer:
-            metrics.save_probe_obs(paths.snapshots, probe_obs)
-        best_score = -math.inf
+            for k, paths in enumerate(runs):
+                metrics.save_probe_obs(paths.snapshots, probe_obs[k] if population else probe_obs)
         earlier_seconds = 0.0
+    records = [RunRecord(paths, cfg, writer, meta) for paths, cfg, meta in zip(runs, configs, metas)]
     compile_note = f"initialised in {time.perf_counter() - started:.1f} s"
     started -= earlier_seconds  # minutes in eval.csv count the whole run, across resumes
     player = None
@@ -172,9 +325,11 @@ def run(args) -> int:
 
         player = make_player(trainer.env, trainer.env_params, trainer.network, config.eval_episodes)
 
+    def agent(tree, k):
+        return trainer.agent_state(tree, k) if population else tree
+
     per_chunk = trainer.agent_steps_per_chunk
-    done_steps = int(distributed.to_host(state.vector_steps)) * config.num_envs
-    episodes = len(log.rows)
+    done_steps = int(np.asarray(distributed.to_host(state.vector_steps)).reshape(-1)[0]) * config.num_envs
     target = trainer.num_chunks() * per_chunk
     last_checkpoint = done_steps
     last_eval = done_steps - done_steps % config.eval_every if config.eval_every else 0
@@ -183,12 +338,15 @@ def run(args) -> int:
         from tqdm import tqdm
 
         bar = tqdm(total=target, initial=done_steps, unit="step", unit_scale=True, dynamic_ncols=True, file=sys.stderr)
+    say = (bar.write if bar is not None else lambda m: print(m, file=sys.stderr)) if writer else (lambda m: None)
     devices = trainer.mesh.size
     where = f"{devices} {trainer.mesh.devices.flat[0].platform} device{'s' if devices > 1 else ''}" + (
         f" in {jax.process_count()} processes" if jax.process_count() > 1 else "")
-    if writer:
-        print(f"run directory: {paths.root}  ({'resumed at step ' + str(done_steps) if args.resume else 'new run'}; "
-              f"{target:,} agent steps in chunks of {per_chunk:,} on {where}; {compile_note})", file=sys.stderr)
+    if population:
+        where += f", {len(runs)} agents (seeds {', '.join(str(c.seed) for c in configs)}) in one program"
+    say(f"{'population' if population else 'run'} directory: {root}  "
+        f"({'resumed at step ' + str(done_steps) if args.resume else 'new run'}; "
+        f"{target:,} agent steps{' per agent' if population else ''} in chunks of {per_chunk:,} on {where}; {compile_note})")
 
     first_chunk = True
     while done_steps < target:
@@ -196,23 +354,24 @@ def run(args) -> int:
         state, out = trainer.run_chunk(state)
         out = distributed.to_host(out)
         seconds = time.perf_counter() - t0
-        if np.asarray(out["nan_loss"]).any():
-            step = done_steps + (int(np.argmax(np.asarray(out["nan_loss"]))) + 1) * config.num_envs
-            kept = f"the last good checkpoint is {paths.latest} (step {last_checkpoint})" if paths.latest.exists() else "no checkpoint was written yet"
-            raise RunError(f"the loss became NaN near agent step {step}; stopped; {kept}")
-        rows, q = metrics.episodes_from_outputs(out, episodes, done_steps)
-        log.append(rows)
-        if writer:
-            metrics.save_q_snapshots(paths.snapshots, episodes, q)
-        episodes += len(rows)
+        for k, record in enumerate(records):
+            nan_loss = np.asarray((trainer.agent_outputs(out, k) if population else out)["nan_loss"])
+            if nan_loss.any():
+                step = done_steps + (int(np.argmax(nan_loss)) + 1) * config.num_envs
+                kept = (f"the last good checkpoint is {record.paths.latest} (step {last_checkpoint})"
+                        if record.paths.latest.exists() else "no checkpoint was written yet")
+                raise RunError(f"the loss became NaN near agent step {step} (seed {record.config.seed}); stopped; {kept}")
+        for k, record in enumerate(records):
+            record.add_chunk(trainer.agent_outputs(out, k) if population else out, done_steps)
         done_steps += per_chunk
-        rate = per_chunk / seconds
+        rate = per_chunk * len(records) / seconds
+        epsilon = np.asarray(distributed.to_host(state.epsilon)).reshape(-1)
         postfix = {
             "steps/s": f"{rate:,.0f}" + (" (compiling)" if first_chunk else ""),
-            "eps": f"{float(distributed.to_host(state.epsilon)):.3f}",
-            "score10": f"{_recent(log.rows, 'score'):+.1f}",
-            "return10": f"{_recent(log.rows, 'total_reward'):+.0f}",
-            "episodes": episodes,
+            "eps": "/".join(f"{e:.3f}" for e in epsilon),
+            "score10": "/".join(f"{_recent(r.log.rows, 'score'):+.1f}" for r in records),
+            "return10": "/".join(f"{_recent(r.log.rows, 'total_reward'):+.0f}" for r in records),
+            "episodes": "/".join(str(r.episodes) for r in records),
         }
         if bar is not None:
             bar.set_postfix(postfix, refresh=False)
@@ -224,58 +383,38 @@ def run(args) -> int:
             # Every process plays the same evaluation games on its own copy of the parameters
             # (no collective, so none waits on another), and only the writer records them.
             last_eval = done_steps
-            params = _local_copy(state.params)
-            scores, finished, _ = player(params, config.seed + EVAL_SEED_OFFSET)
-            scores = scores[finished]
-            row = {"agent_steps": done_steps, "minutes": (time.perf_counter() - started) / 60, "episodes": int(finished.sum()),
-                   "mean_score": float(scores.mean()) if scores.size else math.nan,
-                   "std_score": float(scores.std()) if scores.size else math.nan,
-                   "min_score": float(scores.min()) if scores.size else math.nan,
-                   "max_score": float(scores.max()) if scores.size else math.nan}
-            evals.append([row])
-            message = (f"eval at step {done_steps:,} ({row['minutes']:.1f} min): greedy mean score "
-                       f"{row['mean_score']:+.2f} ± {row['std_score']:.2f} over {row['episodes']} episodes")
-            if writer:
-                (bar.write if bar is not None else lambda m: print(m, file=sys.stderr))(message)
-            if scores.size and row["mean_score"] > best_score:
-                best_score = row["mean_score"]
-                if writer:
-                    checkpoint.save(paths.best, {"params": params},
-                                    {"agent_steps": done_steps, "episodes": episodes, "eval_mean_score": best_score})
+            for k, record in enumerate(records):
+                params = _local_copy(agent(state.params, k)) if not population else agent(state.params, k)
+                scores, finished, _ = player(params, record.config.seed + EVAL_SEED_OFFSET)
+                minutes = (time.perf_counter() - started) / 60
+                prefix = f"eval at step {done_steps:,} ({minutes:.1f} min)" + (f", seed {record.config.seed}" if population else "")
+                record.add_evaluation(done_steps, minutes, params, scores, finished, lambda m: say(f"{prefix}: {m}"))
         if done_steps - last_checkpoint >= config.checkpoint_every or done_steps >= target:
-            meta = {"agent_steps": done_steps, "episodes": episodes, "best_score": best_score,
-                    "evaluations": len(evals.rows), "seconds": time.perf_counter() - started}
-            _save_checkpoint(paths, state, meta)
+            seconds_so_far = time.perf_counter() - started
+            host = distributed.to_host(state)  # every process joins the gather; one writes
+            if writer:
+                _commit_checkpoints(runs, [agent(host, k) for k in range(len(runs))],
+                                    [r.meta(done_steps, seconds_so_far) for r in records])
+            del host
             last_checkpoint = done_steps
     if bar is not None:
         bar.close()
     if not writer:
         return 0
 
-    figures = plots.draw_figures(log.rows, paths.plots)
-    outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics)]
-    if evals.rows:
-        figures.append(plots.draw_eval(evals.rows, paths.plots))
-        outputs.append(("greedy evaluations", paths.evals))
-    outputs += [("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
-                ("parameters", paths.params)]
-    if paths.best.exists():
-        outputs.append(("best parameters (greedy evaluation)", paths.best))
-    outputs += [("figure", p) for p in figures]
-    if config.gif_frames > 0:
-        from train.play import record_game
-
-        frames = record_game(trainer.env, trainer.env_params, trainer.network, _local_copy(state.params), config.seed, max(config.gif_frames // 4, 1))
-        outputs.append(("greedy play GIF", plots.write_gif(frames, paths.plots / "greedy_play.gif")))
     total = time.perf_counter() - started
-    print(f"\ndone: {done_steps:,} agent steps, {episodes} episodes in {total / 60:.1f} min; "
-          f"last 10 episodes: raw score {_recent(log.rows, 'score'):+.1f}, shaped return {_recent(log.rows, 'total_reward'):+.0f}")
-    print("outputs:")
-    for label, path in outputs:
-        print(f"  {label:<42} {path}")
-    print(f"evaluate: python -m train.evaluate {paths.root} --backend ale --episodes 10")
+    print(f"\ndone: {done_steps:,} agent steps{' per agent' if population else ''} in {total / 60:.1f} min")
+    for k, record in enumerate(records):
+        params = agent(state.params, k) if population else _local_copy(state.params)
+        outputs = record.finish(trainer, params)
+        print(f"{'seed ' + str(record.config.seed) + ': ' if population else ''}{record.episodes} episodes; "
+              f"last 10 episodes: raw score {_recent(record.log.rows, 'score'):+.1f}, "
+              f"shaped return {_recent(record.log.rows, 'total_reward'):+.0f}")
+        print("outputs:")
+        for label, path in outputs:
+            print(f"  {label:<42} {path}")
+        print(f"evaluate: python -m train.evaluate {record.paths.root} --backend ale --episodes 10")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,12 +3,17 @@
     python -m train.sweep --out sweeps/defaults --seeds 0 1 2
     python -m train.sweep --out sweeps/lr --seeds 0 1 --config "lr1e-4=" --config "lr2e-4=--learning-rate 2e-4"
     python -m train.sweep --out sweeps/lr --report-only        # the table of what has run so far
+    python -m train.sweep --out sweeps/gpu --seeds 0 1 2 3 --vmap   # each config's seeds in one program
 
-Every (config, seed) is an ordinary ``train.run`` directory, ``OUT/<label>-seed<k>``, so each can be
+Every (config, seed) is an ordinary ``train.run`` directory, ``OUT/<label>/seed<k>``, so each can be
 evaluated, plotted and resumed on its own; a run killed mid-way is resumed from its checkpoint the
 next time the sweep is started, and a finished one is not run again. Flags after ``--`` go to every
-run. The runs go one after another: on a 2-core CPU one run already keeps both cores busy, and
-minutes to the target are only comparable between runs that had the machine to themselves.
+run. By default the runs go one after another, and each run's minutes are its own. With ``--vmap``
+each config's seeds run as one population (``train.run --seeds``: the agents vmapped in one jitted
+program, ``OUT/<label>`` the population's directory): the way to run seeds on an accelerator, where
+one agent leaves most of it idle. Its minutes are then the population's wall clock, shared by all
+its seeds; on a 2-core CPU one agent already keeps both cores busy (see benchmarks/README.md,
+"Populations").
 
 The table (``OUT/sweep.csv``, and ``OUT/sweep.md`` as Markdown) has, per run, the minutes and agent
 steps at the first greedy evaluation (``eval.csv``) whose mean reached ``--target``, the last and best
@@ -29,7 +34,7 @@ from pathlib import Path
 
 from train.checkpoint import atomic_write
 
-RESERVED = ("--out", "--resume", "--seed")
+RESERVED = ("--out", "--resume", "--seed", "--seeds")
 TABLE_COLUMNS = ("config", "seed", "minutes_to_target", "agent_steps_to_target", "final_score", "best_score",
                  "agent_steps", "minutes", "status")
 
@@ -42,6 +47,8 @@ def parse_args(argv=None):
                    help="a config: a label, '=', and train.run flags (repeatable; default: one config 'default=')")
     p.add_argument("--target", type=float, default=18.0, help="greedy mean score that counts as solved (default 18)")
     p.add_argument("--report-only", action="store_true", help="write the table of the runs there are; run nothing")
+    p.add_argument("--vmap", action="store_true",
+                   help="run each config's seeds as one population in one jitted program (train.run --seeds)")
     p.add_argument("common", nargs=argparse.REMAINDER, help="after '--': flags for every run")
     args = p.parse_args(argv)
     args.common = args.common[1:] if args.common[:1] == ["--"] else args.common
@@ -137,35 +144,65 @@ def write_table(out: Path, rows: list[dict], target: float) -> str:
     return text
 
 
+def _run(cmd: list[str], name: str) -> bool:
+    print(f"[sweep] {name}: python -m train.run {shlex.join(cmd)}", file=sys.stderr)
+    proc = subprocess.run([sys.executable, "-m", "train.run", *cmd])
+    if proc.returncode != 0:
+        print(f"[sweep] {name} failed (exit {proc.returncode}); the table has what ran", file=sys.stderr)
+    return proc.returncode == 0
+
+
+def _fresh(run_dir: Path) -> None:
+    """Started but killed before its first checkpoint: nothing to resume, start it again."""
+    if run_dir.exists() and any(run_dir.iterdir()):
+        shutil.rmtree(run_dir)
+
+
+def run_sequentially(label, flags, seeds, config_dir: Path, common) -> bool:
+    for seed in seeds:
+        run_dir = config_dir / f"seed{seed}"
+        status = run_status(run_dir) if run_dir.exists() else "new"
+        if status == "done":
+            print(f"[sweep] {label}/{run_dir.name}: done, not run again", file=sys.stderr)
+            continue
+        if status == "partial":
+            cmd = ["--resume", str(run_dir)]
+        else:
+            _fresh(run_dir)
+            cmd = [*flags, *common, "--out", str(run_dir), "--seed", str(seed)]
+        if not _run(cmd, f"{label}/{run_dir.name}"):
+            return False
+    return True
+
+
+def run_population(label, flags, seeds, config_dir: Path, common) -> bool:
+    from train.run import POPULATION_FILE
+
+    statuses = {run_status(config_dir / f"seed{s}") if (config_dir / f"seed{s}").exists() else "new" for s in seeds}
+    if statuses == {"done"}:
+        print(f"[sweep] {label}: done, not run again", file=sys.stderr)
+        return True
+    if (config_dir / POPULATION_FILE).is_file() and "new" not in statuses:
+        cmd = ["--resume", str(config_dir)]
+    else:
+        _fresh(config_dir)
+        cmd = [*flags, *common, "--out", str(config_dir), "--seeds", *map(str, seeds)]
+    return _run(cmd, label)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    plan = [(label, flags, seed, args.out / f"{label}-seed{seed}") for label, flags in args.configs for seed in args.seeds]
+    launch = run_population if args.vmap else run_sequentially
     try:
-        for label, flags, seed, run_dir in plan:
-            if args.report_only:
+        for label, flags in args.configs:
+            if args.report_only or not launch(label, flags, args.seeds, args.out / label, args.common):
                 break
-            status = run_status(run_dir) if run_dir.exists() else "new"
-            if status == "done":
-                print(f"[sweep] {run_dir.name}: done, not run again", file=sys.stderr)
-                continue
-            if status == "partial":
-                cmd = ["--resume", str(run_dir)]
-            elif run_dir.exists() and any(run_dir.iterdir()):
-                # Started but killed before its first checkpoint: nothing to resume, start it again.
-                shutil.rmtree(run_dir)
-                cmd = [*flags, *args.common, "--out", str(run_dir), "--seed", str(seed)]
-            else:
-                cmd = [*flags, *args.common, "--out", str(run_dir), "--seed", str(seed)]
-            print(f"[sweep] {run_dir.name}: python -m train.run {shlex.join(cmd)}", file=sys.stderr)
-            proc = subprocess.run([sys.executable, "-m", "train.run", *cmd])
-            if proc.returncode != 0:
-                print(f"[sweep] {run_dir.name} failed (exit {proc.returncode}); the table has what ran", file=sys.stderr)
-                break
+        rows = [summarize(label, seed, args.out / label / f"seed{seed}", args.target)
+                for label, _ in args.configs for seed in args.seeds]
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = [summarize(label, seed, run_dir, args.target) for label, _, seed, run_dir in plan]
     print(write_table(args.out, rows, args.target))
     print(f"table: {args.out / 'sweep.md'} and {args.out / 'sweep.csv'}")
     return 0
