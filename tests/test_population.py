@@ -3,22 +3,18 @@
 a population's run directories must be ordinary run directories; a kill mid-checkpoint must leave
 every agent at one step."""
 
-import csv
 import json
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from tiny_runs import ROOT, TINY as RUN_TINY, read_csv as _csv, subprocess_env as _env, train as _train
 from train import checkpoint
 from train.config import Config
-
-ROOT = Path(__file__).resolve().parents[1]
 
 # Uniformly random actions (epsilon held at 1): the trajectory cannot depend on the Q-values, so an
 # agent's games and replay buffer must equal the one-agent run's exactly, on any CPU. The learning
@@ -121,34 +117,8 @@ def test_a_population_refuses_several_devices():
 
 # --- train.run --seeds ------------------------------------------------------------------------------
 
-TINY = [
-    "--num-envs", "2", "--chunk-steps", "64", "--buffer-size", "2000", "--learning-starts", "128",
-    "--probe-states", "4", "--gif-frames", "0", "--checkpoint-every", "128",
-    "--max-num-frames-per-episode", "500", "--target-update-every", "20",
-    "--eval-every", "256", "--eval-episodes", "2", "--lr-decay-start", "256", "--lr-decay-end", "640",
-]  # fmt: skip
-
-
-def _env():
-    env = dict(os.environ)
-    env["JAX_COMPILATION_CACHE_DIR"] = str(ROOT / ".jax_cache")
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
-def _train(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "train.run", "--no-progress", *args], cwd=ROOT, env=_env(),
-                          capture_output=True, text=True, timeout=900)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"train.run failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
-    return proc
-
-
-def _csv(path):
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
+TINY = [a for i, a in enumerate(RUN_TINY) if "--seed" not in RUN_TINY[max(i - 1, 0) : i + 1]]  # --seeds instead
+TINY[TINY.index("--gif-frames") + 1] = "0"
 
 @pytest.fixture(scope="module")
 def population_run(tmp_path_factory):

@@ -1,0 +1,212 @@
+"""Whole ``train.run`` runs, tiny: artifacts, resume, kills, NaN, bad input, broken files,
+``train.evaluate`` and the notebook on the run's outputs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tiny_runs import ROOT, TINY, read_csv as _csv, subprocess_env as _env, train as _train
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    proc = _train(*TINY, "--total-steps", "768", "--out", str(out))
+    return out, proc
+
+
+def test_a_tiny_run_leaves_every_artifact(full_run):
+    out, proc = full_run
+    config = json.loads((out / "config.json").read_text())
+    assert config["num_envs"] == 2 and config["env"] == "PongDQN-v0"
+    rows = _csv(out / "metrics.csv")
+    assert list(rows[0]) == ["episode", "env_steps", "total_reward", "score", "length", "mean_q", "max_q", "epsilon", "loss"]
+    assert len(rows) >= 4  # 500-frame episodes: about 120 agent steps each
+    assert all(-21 <= float(r["score"]) <= 21 for r in rows)
+    epsilons = [float(r["epsilon"]) for r in rows]
+    assert epsilons == sorted(epsilons, reverse=True) and epsilons[-1] < 1.0  # per-episode decay
+    from train.metrics import load_q_snapshots
+
+    episodes, q = load_q_snapshots(out / "q_snapshots")
+    assert list(episodes) == list(range(len(rows))) and q.shape[1:] == (4, 3)
+    for name in ("latest.npz", "params.npz", "best.npz"):
+        assert (out / "checkpoints" / name).stat().st_size > 0
+    evals = _csv(out / "eval.csv")
+    assert [int(r["agent_steps"]) for r in evals] == [256, 512, 768]
+    minutes = [float(r["minutes"]) for r in evals]
+    assert minutes == sorted(minutes) and minutes[0] > 0
+    for r in evals:  # 500-frame games: both end by truncation, with a few points at most
+        assert int(r["episodes"]) == 2
+        assert -21 <= float(r["min_score"]) <= float(r["mean_score"]) <= float(r["max_score"]) <= 21
+    from train import checkpoint
+
+    with np.load(out / "checkpoints" / "latest.npz") as saved:  # the schedule counted every update
+        from train.config import Config
+
+        done = Config(num_envs=2, learning_starts=128).updates_by(768)
+        assert int(saved[".updates"]) == int(saved[".opt_state[1][1].count"]) == done == 320  # 2 envs: vector steps 64..383
+    best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
+    assert best["eval_mean_score"] == max(float(r["mean_score"]) for r in evals)
+    for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "eval_score.png", "greedy_play.gif"):
+        assert (out / "plots" / name).stat().st_size > 1000
+    assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
+
+
+def test_resume_equals_an_uninterrupted_run(full_run, tmp_path):
+    """Also the determinism test: two runs of one seed (the first leg and the fixture) are compared."""
+    out, _ = full_run
+    part = tmp_path / "part"
+    _train(*TINY, "--total-steps", "384", "--out", str(part), "--gif-frames", "0")
+    _train("--resume", str(part), "--total-steps", "768")
+    assert (part / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
+
+    def scores(path):  # every column but the wall clock
+        return [{k: v for k, v in r.items() if k != "minutes"} for r in _csv(path / "eval.csv")]
+
+    # Evaluations every 256 steps and at the end of each leg: the first leg's end adds one at 384.
+    resumed = scores(part)
+    assert [int(r["agent_steps"]) for r in resumed] == [256, 384, 512, 768]
+    assert [r for r in resumed if r["agent_steps"] != "384"] == scores(out)
+    from train.metrics import load_q_snapshots
+
+    np.testing.assert_array_equal(load_q_snapshots(part / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])
+
+
+def test_sigkilled_run_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "train.run", "--no-progress", *TINY, "--total-steps", "100000",
+                             "--out", str(out)], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = out / "checkpoints" / "latest.npz"
+    deadline = time.time() + 600
+    while not latest.exists() and time.time() < deadline:
+        time.sleep(0.5)
+    time.sleep(3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    from train import checkpoint
+
+    meta = checkpoint.load_meta(latest)
+    rows = _csv(out / "metrics.csv")  # parses: no partial rows
+    assert len(rows) >= meta["episodes"]
+    resumed = _train("--resume", str(out), "--total-steps", str(meta["agent_steps"] + 256), "--gif-frames", "0")
+    assert f"resumed at step {meta['agent_steps']}" in resumed.stderr
+    rows = _csv(out / "metrics.csv")
+    assert [int(r["episode"]) for r in rows] == list(range(len(rows)))
+
+
+def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(tmp_path):
+    out = tmp_path / "nan"
+    proc = _train(*TINY, "--total-steps", "2048", "--learning-rate", "1e30", "--out", str(out), check=False)
+    assert proc.returncode == 2
+    assert "loss became NaN" in proc.stderr and "Traceback" not in proc.stderr
+    from train import checkpoint
+
+    meta = checkpoint.load_meta(out / "checkpoints" / "latest.npz")
+    assert meta["agent_steps"] <= 256  # written before the updates (learning starts at 128)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--num-envs", "0"], "invalid --num-envs 0"),
+        (["--env", "Pong-v4"], "invalid --env 'Pong-v4'"),
+        (["--gamma", "1.5"], "invalid --gamma 1.5"),
+        (["--lr-decay-start", "500", "--lr-decay-end", "100"], "invalid --lr-decay-end 100: must be >= --lr-decay-start 500"),
+        (["--resume", "/nonexistent/run"], "no config.json"),
+    ],
+)
+def test_bad_input_gives_one_clear_line(args, message, tmp_path):
+    proc = _train(*args, "--out", str(tmp_path / "x"), check=False)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_corrupt_checkpoint_gives_one_clear_line(full_run, tmp_path):
+    out, _ = full_run
+    broken = tmp_path / "broken"
+    (broken / "checkpoints").mkdir(parents=True)
+    (broken / "config.json").write_text((out / "config.json").read_text())
+    (broken / "metrics.csv").write_text((out / "metrics.csv").read_text())
+    (broken / "checkpoints" / "latest.npz").write_bytes(b"not a checkpoint")
+    proc = _train("--resume", str(broken), check=False)
+    assert proc.returncode == 2 and "corrupt" in proc.stderr and "Traceback" not in proc.stderr
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(broken / "checkpoints" / "latest.npz")],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True)
+    assert ev.returncode == 2 and "corrupt" in ev.stderr and "Traceback" not in ev.stderr
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"seed": 1\n"num_envs": 2}', "is not valid JSON (Expecting ',' delimiter at line 2 column 1)"),
+    ('[1, 2]', "is not a training config: expected a JSON object of fields, got list"),
+    ('{"sede": 1}', "is not a training config: unknown config field 'sede'"),
+])
+def test_a_broken_config_json_is_named_by_evaluate_and_resume(text, message, tmp_path):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text(text)
+    (run / "checkpoints" / "params.npz").write_bytes(b"")
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(run)], cwd=ROOT, env=_env(),
+                        capture_output=True, text=True, timeout=300)
+    assert ev.returncode == 2 and "Traceback" not in ev.stderr
+    assert ev.stderr.strip() == f"error: {run / 'config.json'} {message}"
+    proc = _train("--resume", str(run), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"--resume {run}: {run / 'config.json'} {message}" in proc.stderr
+
+
+def test_evaluate_prints_scores_and_the_mean_line(full_run):
+    out, _ = full_run
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2"],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    lines = ev.stdout.strip().splitlines()
+    assert lines[0].startswith("episode 1: score ") and lines[-1].startswith("mean score: ")
+    assert lines[-1].endswith("over 2 episodes (jaxpong)")
+    # 500-frame games (TINY) end long before anyone reaches 21: every one is reported as cut off.
+    assert all(line.endswith("(cut off by the 500-frame limit, game unfinished)") for line in lines[:2])
+    assert lines[2] == "2 of 2 games were cut off by the 500-frame limit before either side reached 21"
+
+
+def test_evaluate_reports_each_epsilon_beside_greedy(full_run):
+    out, _ = full_run
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2", "--epsilon", "0", "0.5"],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    lines = ev.stdout.strip().splitlines()
+    assert lines[0] == "# epsilon 0 (greedy)" and lines.count("# epsilon 0.5") == 1
+    means = [line for line in lines if line.startswith("mean score: ")]
+    assert [m.split("(")[-1] for m in means] == ["jaxpong, greedy)", "jaxpong, epsilon 0.5)"]
+    bad = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--epsilon", "0", "1.5"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--epsilon must be in [0, 1], got 1.5" in bad.stderr
+
+
+def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run):
+    """Real ALE gets the run's ``--max-num-frames-per-episode``, so both backends play the same
+    game length and a game ALE cuts off is reported as unfinished, not as a result."""
+    out, _ = full_run
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "1", "--backend", "ale"],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    lines = [line for line in ev.stdout.strip().splitlines() if not line.startswith(("A.L.E", "[Powered"))]
+    assert lines[0].startswith("episode 1: score ") and lines[0].endswith("(cut off by the 500-frame limit, game unfinished)")
+    assert lines[-1].endswith("over 1 episodes (ale, repeat_action_probability=0.0)")
+
+
+def test_analysis_notebook_runs_on_a_tiny_run(full_run, monkeypatch):
+    import nbformat
+    from nbclient import NotebookClient
+
+    out, _ = full_run
+    monkeypatch.setenv("JAXPONG_RUN_DIR", str(out))
+    monkeypatch.setenv("PYTHONPATH", str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    nb = nbformat.read(ROOT / "notebooks" / "analysis.ipynb", as_version=4)
+    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "episodes" in text and "Q snapshots:" in text
+    assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))

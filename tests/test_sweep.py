@@ -1,0 +1,39 @@
+"""``train.sweep``: configs x seeds as ordinary run directories, one table of time to the target."""
+
+import csv
+import json
+import subprocess
+import sys
+
+from tiny_runs import ROOT, TINY, subprocess_env as _env
+
+
+def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path):
+    out = tmp_path / "sweep"
+    tiny = [a for i, a in enumerate(TINY) if "--seed" not in TINY[max(i - 1, 0) : i + 1]]  # the sweep sets the seed
+    common = ["--", *tiny, "--total-steps", "128", "--eval-every", "128", "--gif-frames", "0", "--no-progress"]
+    cmd = [sys.executable, "-m", "train.sweep", "--out", str(out), "--seeds", "0", "1", "--target", "-21",
+           "--config", "a=--learning-rate 2e-4", *common]
+    proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["config"], r["seed"], r["status"]) for r in rows] == [("a", "0", "done"), ("a", "1", "done")]
+    for r in rows:
+        run = out / "a" / f"seed{r['seed']}"
+        config = json.loads((run / "config.json").read_text())
+        assert config["seed"] == int(r["seed"]) and config["learning_rate"] == 2e-4
+        with open(run / "eval.csv", newline="") as f:
+            first = next(csv.DictReader(f))
+        # Every score is >= -21: the first evaluation reaches the target.
+        assert int(r["agent_steps_to_target"]) == int(first["agent_steps"]) == 128
+        assert float(r["minutes_to_target"]) == float(first["minutes"])
+    assert "| a | 2 | 2 of 2 |" in (out / "sweep.md").read_text()
+    again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and again.stderr.count("done, not run again") == 2
+    bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--config", "b=--seed 3"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--", "--seed", "3"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr
