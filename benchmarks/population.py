@@ -1,7 +1,7 @@
 """Does a population pay? Total agent steps/s of K agents vmapped in one jitted program
 (``make_train(config, agents=K)``, what ``train.run --seeds`` and ``train.sweep --vmap`` run)
-against one agent (``make_train(config)``), at the trainer's defaults (8 envs, batch 32, one update
-per vector step) with the replay buffer warm (``learning_starts=0``, so every step updates).
+against one agent (``make_train(config)``), at the trainer's defaults (``--batch-size`` and
+``--train-every`` change them) with the replay buffer warm (``learning_starts=0``, so every step updates).
 
 Each variant is compiled and warmed up first (compile time printed), then ``--rounds`` rounds time
 every variant for at least ``--block-s`` seconds of whole chunks, interleaved, so that load from
@@ -13,11 +13,13 @@ population member's minutes in eval.csv).
 
     PYTHONPATH=. python benchmarks/population.py                  # K = 1, 2, 3
     PYTHONPATH=. python benchmarks/population.py --agents 1 4 --chunk-steps 64 --rounds 2
+    PYTHONPATH=. python benchmarks/population.py --batch-size 32 --train-every 1   # the 2026-12-17 table
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import statistics
@@ -31,6 +33,8 @@ def parse_args():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, nargs="+", default=[1, 2, 3], help="population sizes (1 = one agent, no vmap)")
     p.add_argument("--chunk-steps", type=int, default=128)
+    p.add_argument("--batch-size", type=int, default=None, help="default: the trainer's")
+    p.add_argument("--train-every", type=int, default=None, help="default: the trainer's")
     p.add_argument("--buffer-size", type=int, default=50_000, help="per agent (smaller than the default's 200k: memory)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--block-s", type=float, default=8.0)
@@ -43,6 +47,8 @@ def main():
     from train.loop import make_train
 
     config = Config(chunk_steps=args.chunk_steps, buffer_size=args.buffer_size, learning_starts=0, eval_every=0)
+    config = dataclasses.replace(config, **{k: v for k, v in (("batch_size", args.batch_size), ("train_every", args.train_every))
+                                            if v is not None})
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, jax {jax.__version__} "
           f"({jax.devices()[0].platform}); {config.num_envs} envs, batch {config.batch_size}, "
           f"train_every {config.train_every}, chunk {config.chunk_steps} vector steps")

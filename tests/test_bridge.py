@@ -7,6 +7,8 @@ import numpy as np
 from env import ale as bridge
 from jaxpong import env as jenv
 
+render = jax.jit(jenv.render)  # the same frames as eager, without 1,500 op-by-op renders
+
 
 def _play(ale, action_set, policy, rng, state, frames, params, on_frame=None):
     resistance, step, a = int(state.resistance), jax.jit(jenv.step_state), 0
@@ -49,10 +51,10 @@ def test_jump_into_a_running_ale_game_stays_identical():
     _, resistance, last = _play(ale, action_set, policy, rng, state, 1500, params)
     # Jump in: only ALE's RAM and screen, and the resistance and FIRE tracked from the actions.
     jumped = bridge.state_from_ale(ale, resistance, fire_latch=last in (1, 4, 5))
-    np.testing.assert_array_equal(np.asarray(jenv.render(jumped)), ale.getScreenRGB())
+    np.testing.assert_array_equal(np.asarray(render(jumped)), ale.getScreenRGB())
 
     def compare(t, a, resistance, ours):
-        np.testing.assert_array_equal(np.asarray(jenv.render(ours)), ale.getScreenRGB(), err_msg=str(t))
+        np.testing.assert_array_equal(np.asarray(render(ours)), ale.getScreenRGB(), err_msg=str(t))
         assert not bridge.ram_mismatches(ours, ale.getRAM()), t
 
     _play(ale, action_set, lambda ram, rng: int(rng.integers(6)), rng, jumped, 1500, params, compare)

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Fully random actions (epsilon 1 throughout): the acting does not depend on the parameters, so
 # both runs see the same transitions, and only the updates' floating-point sums can differ.
 RUN = [
-    "--num-envs", "2", "--batch-size", "16", "--chunk-steps", "64", "--buffer-size", "2000",
+    "--num-envs", "2", "--batch-size", "16", "--train-every", "1", "--chunk-steps", "64", "--buffer-size", "2000",
     "--learning-starts", "128", "--probe-states", "4", "--gif-frames", "0", "--checkpoint-every", "256",
     "--max-num-frames-per-episode", "240", "--target-update-every", "50", "--seed", "5",
     "--eval-every", "0", "--epsilon-start", "1", "--epsilon-min", "1", "--total-steps", "384",

@@ -25,7 +25,7 @@ from train.config import Config
 # while the losses stay within 0.3%.
 RANDOM_ACTING = Config(num_envs=4, buffer_size=4000, learning_starts=256, chunk_steps=64, batch_size=8,
                        eval_every=0, probe_states=4, max_num_frames_per_episode=400, epsilon_start=1.0,
-                       epsilon_min=1.0, target_update_every=16)
+                       epsilon_min=1.0, target_update_every=16, train_every=1)
 CHUNKS = 3  # 192 vector steps: updates from vector step 64 on
 
 

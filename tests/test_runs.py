@@ -49,7 +49,7 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
     with np.load(out / "checkpoints" / "latest.npz") as saved:  # the schedule counted every update
         from train.config import Config
 
-        done = Config(num_envs=2, learning_starts=128).updates_by(768)
+        done = Config(num_envs=2, learning_starts=128, train_every=1).updates_by(768)
         assert int(saved[".updates"]) == int(saved[".opt_state[1][1].count"]) == done == 320  # 2 envs: vector steps 64..383
     best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
     assert best["eval_mean_score"] == max(float(r["mean_score"]) for r in evals)

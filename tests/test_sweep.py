@@ -29,6 +29,7 @@ def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path)
         assert int(r["agent_steps_to_target"]) == int(first["agent_steps"]) == 128
         assert float(r["minutes_to_target"]) == float(first["minutes"])
     assert "| a | 2 | 2 of 2 |" in (out / "sweep.md").read_text()
+    assert (out / "a" / "curves.png").stat().st_size > 1000
     again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and again.stderr.count("done, not run again") == 2
     bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--config", "b=--seed 3"],

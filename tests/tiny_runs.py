@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 TINY = [
     "--num-envs", "2", "--chunk-steps", "64", "--buffer-size", "2000", "--learning-starts", "128",
-    "--probe-states", "4", "--batch-size", "8", "--gif-frames", "120", "--checkpoint-every", "128",
+    "--probe-states", "4", "--batch-size", "8", "--train-every", "1", "--gif-frames", "120", "--checkpoint-every", "128",
     "--max-num-frames-per-episode", "500", "--target-update-every", "20", "--seed", "3",
     "--eval-every", "256", "--eval-episodes", "2", "--lr-decay-start", "256", "--lr-decay-end", "640",
 ]  # fmt: skip

@@ -32,12 +32,12 @@ class Config:
     chunk_steps: int = _f(512, "vector-env steps per jitted lax.scan chunk (host is visited between chunks)")
     checkpoint_every: int = _f(100_000, "agent steps between checkpoints")
     # Replay
-    buffer_size: int = _f(200_000, "replay capacity in transitions (each frame stored once)")
-    learning_starts: int = _f(20_000, "agent steps of experience before the first update")
-    batch_size: int = _f(32, "transitions per update")
-    train_every: int = _f(1, "vector-env steps between updates (1 with 8 envs = one update per 8 transitions)")
+    buffer_size: int = _f(100_000, "replay capacity in transitions (each frame stored once)")
+    learning_starts: int = _f(10_000, "agent steps of experience before the first update")
+    batch_size: int = _f(64, "transitions per update")
+    train_every: int = _f(2, "vector-env steps between updates (2 with 8 envs = one update per 16 transitions)")
     # Learning
-    learning_rate: float = _f(1e-4, "Adam learning rate")
+    learning_rate: float = _f(2.5e-4, "Adam learning rate")
     learning_rate_final: float = _f(1e-5, "Adam learning rate from --lr-decay-end on (= --learning-rate: constant)")
     lr_decay_start: int = _f(600_000, "agent step at which the learning rate starts to fall linearly")
     lr_decay_end: int = _f(1_200_000, "agent step at which the learning rate reaches --learning-rate-final")
@@ -47,25 +47,26 @@ class Config:
     n_step: int = _f(3, "n-step returns (1 = plain DQN)")
     double_dqn: bool = _f(True, "Double DQN targets")
     dueling: bool = _f(False, "dueling head")
-    target_update_every: int = _f(1_000, "updates between hard target-network copies")
+    target_update_every: int = _f(500, "updates between hard target-network copies")
     huber_delta: float = _f(1.0, "Huber loss threshold")
     reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
     # Reward shaping (PongDQN-v0's RewardShaping). The paper's aligned bonus is +15 per step; summed
     # over a ball's approach (~30 steps) it outweighs a point by ~6x, which makes an endless rally
-    # worth more than winning it. The defaults keep the bonuses small (aligned 1/100, hit 1/10 of the
-    # paper's): of the weights tried on this CPU, they learned to win soonest.
+    # worth more than winning it. The default keeps it at 1/100 of the paper's. The hit bonus is the
+    # paper's: it is paid again in every rally, whoever wins the point, so it never makes a rally
+    # worth more than the points it ends in.
     reward_point: float = _f(75.0, "shaped reward per point the agent scores (paper: +75)")
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
     reward_aligned: float = _f(0.15, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
-    reward_hit: float = _f(3.0, "shaped reward per paddle hit (paper: +30)")
+    reward_hit: float = _f(30.0, "shaped reward per paddle hit (paper: +30)")
     # Exploration
-    epsilon_schedule: str = _f("episode", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
+    epsilon_schedule: str = _f("linear", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
     epsilon_start: float = _f(1.0, "initial epsilon")
     epsilon_min: float = _f(0.01, "final epsilon")
     epsilon_decay: float = _f(0.98, "per-episode multiplicative decay ('episode' schedule)")
-    epsilon_decay_steps: int = _f(250_000, "agent steps of the linear decay ('linear' schedule)")
+    epsilon_decay_steps: int = _f(100_000, "agent steps of the linear decay ('linear' schedule)")
     # Records
-    eval_every: int = _f(100_000, "agent steps between greedy evaluations (eval.csv); 0 = none")
+    eval_every: int = _f(50_000, "agent steps between greedy evaluations (eval.csv); 0 = none")
     eval_episodes: int = _f(10, "greedy episodes per evaluation, played in parallel on jaxpong")
     probe_states: int = _f(64, "fixed probe observations whose Q-values are saved for every episode")
     gif_frames: int = _f(4_000, "emulator frames at most in the greedy-play GIF at the end (0 = no GIF)")

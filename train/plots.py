@@ -4,7 +4,8 @@ Figures: ``mean_q.png`` (mean over each episode of max_a Q), ``delta_mean_q.png`
 between consecutive episodes), ``max_q.png`` (episode max of max_a Q) and ``rewards.png`` (shaped
 return and raw game score per episode), each with a moving average over 10 episodes; and, from
 ``eval.csv``, ``eval_score.png``: the greedy evaluations' mean score (min..max band) against agent
-steps and against wall-clock minutes, with the +18 line.
+steps and against wall-clock minutes, with the +18 line. Over seeds (``train.sweep``),
+``draw_seeds``: every seed's greedy evaluations, their mean and min..max range across seeds.
 """
 
 from __future__ import annotations
@@ -90,6 +91,41 @@ def draw_eval(rows: list[dict], directory: Path) -> Path:
     fig.suptitle("Greedy evaluation during training (jaxpong)")
     fig.tight_layout()
     path = directory / "eval_score.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def draw_seeds(evals: dict[int, list[dict]], path: Path, title: str, target: float = 18.0) -> Path:
+    """One config's seeds: each seed's greedy mean score (thin), the mean over seeds (bold) and their
+    min..max range, against agent steps and against minutes, up to the last evaluation all seeds have
+    (a seed's evaluations fall at the same agent steps; its minutes are its own, so the minutes
+    panel puts the mean and range at the seeds' mean minutes)."""
+    evals = {seed: rows for seed, rows in evals.items() if rows}
+    if not evals:
+        raise ValueError("no seed has an evaluation to draw")
+    n = min(len(rows) for rows in evals.values())
+    col = {k: np.array([[r[k] for r in rows[:n]] for rows in evals.values()], dtype=float)
+           for k in ("agent_steps", "minutes", "mean_score")}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110, sharey=True)
+    for ax, (key, label) in zip(axes, (("agent_steps", "agent steps (millions)"), ("minutes", "wall-clock minutes (compiles included)"))):
+        x = col[key] / (1e6 if key == "agent_steps" else 1.0)
+        for seed, xs, ys in zip(evals, x, col["mean_score"]):
+            ax.plot(xs, ys, linewidth=1, alpha=0.6, label=f"seed {seed}")
+        centre = x.mean(axis=0)
+        ax.fill_between(centre, col["mean_score"].min(axis=0), col["mean_score"].max(axis=0), color="black", alpha=0.12,
+                        label="range over seeds")
+        ax.plot(centre, col["mean_score"].mean(axis=0), "o-", color="black", linewidth=2, label=f"mean of {len(evals)} seeds")
+        ax.axhline(target, color="grey", linestyle="--", linewidth=1, label=f"{target:+g}")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("greedy mean score (10 games, jaxpong)")
+    axes[0].set_ylim(-22, 22)
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
     return path

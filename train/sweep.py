@@ -17,7 +17,9 @@ its seeds; on a 2-core CPU one agent already keeps both cores busy (see benchmar
 
 The table (``OUT/sweep.csv``, and ``OUT/sweep.md`` as Markdown) has, per run, the minutes and agent
 steps at the first greedy evaluation (``eval.csv``) whose mean reached ``--target``, the last and best
-evaluation scores, and, per config, the median minutes to the target over its seeds.
+evaluation scores, and, per config, the median minutes to the target over its seeds. Per config,
+``OUT/<label>/curves.png`` draws its seeds' greedy evaluations (mean and range over seeds, against
+agent steps and against minutes).
 """
 
 from __future__ import annotations
@@ -144,6 +146,16 @@ def write_table(out: Path, rows: list[dict], target: float) -> str:
     return text
 
 
+def draw_curves(label: str, seeds, config_dir: Path, target: float):
+    """``OUT/<label>/curves.png``: the config's greedy evaluations over its seeds (None if none has one)."""
+    from train.plots import draw_seeds
+
+    evals = {seed: read_evals(config_dir / f"seed{seed}") for seed in seeds}
+    if not any(evals.values()):
+        return None
+    return draw_seeds(evals, config_dir / "curves.png", f"{label}: greedy evaluations over seeds", target)
+
+
 def _run(cmd: list[str], name: str) -> bool:
     print(f"[sweep] {name}: python -m train.run {shlex.join(cmd)}", file=sys.stderr)
     proc = subprocess.run([sys.executable, "-m", "train.run", *cmd])
@@ -205,6 +217,8 @@ def main(argv=None) -> int:
         return 2
     print(write_table(args.out, rows, args.target))
     print(f"table: {args.out / 'sweep.md'} and {args.out / 'sweep.csv'}")
+    for label, _ in args.configs:
+        print(f"curves: {draw_curves(label, args.seeds, args.out / label, args.target)}")
     return 0
 
 
