@@ -301,8 +301,8 @@ def run(args) -> int:
             if len(steps) > 1:
                 raise RunError(f"--resume {root}: the agents' checkpoints are at different steps {sorted(steps)}")
             state = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *[s for s, _ in loaded])
-            del loaded[:]  # the stacked copy is the one kept (a replay buffer each)
-            metas = [checkpoint.load_meta(paths.latest) for paths in runs]
+            metas = [m for _, m in loaded]
+            del loaded  # the stacked copy is the one kept (a replay buffer each)
         else:
             state, meta = checkpoint.load(runs[0].latest, template)
             metas = [meta]
@@ -327,6 +327,9 @@ def run(args) -> int:
 
     def agent(tree, k):
         return trainer.agent_state(tree, k) if population else tree
+
+    def agent_outputs(out, k):
+        return trainer.agent_outputs(out, k) if population else out
 
     per_chunk = trainer.agent_steps_per_chunk
     done_steps = int(np.asarray(distributed.to_host(state.vector_steps)).reshape(-1)[0]) * config.num_envs
@@ -354,15 +357,16 @@ def run(args) -> int:
         state, out = trainer.run_chunk(state)
         out = distributed.to_host(out)
         seconds = time.perf_counter() - t0
-        for k, record in enumerate(records):
-            nan_loss = np.asarray((trainer.agent_outputs(out, k) if population else out)["nan_loss"])
+        outs = [agent_outputs(out, k) for k in range(len(records))]
+        for record, mine in zip(records, outs):
+            nan_loss = np.asarray(mine["nan_loss"])
             if nan_loss.any():
                 step = done_steps + (int(np.argmax(nan_loss)) + 1) * config.num_envs
                 kept = (f"the last good checkpoint is {record.paths.latest} (step {last_checkpoint})"
                         if record.paths.latest.exists() else "no checkpoint was written yet")
                 raise RunError(f"the loss became NaN near agent step {step} (seed {record.config.seed}); stopped; {kept}")
-        for k, record in enumerate(records):
-            record.add_chunk(trainer.agent_outputs(out, k) if population else out, done_steps)
+        for record, mine in zip(records, outs):
+            record.add_chunk(mine, done_steps)
         done_steps += per_chunk
         rate = per_chunk * len(records) / seconds
         epsilon = np.asarray(distributed.to_host(state.epsilon)).reshape(-1)
@@ -384,7 +388,7 @@ def run(args) -> int:
             # (no collective, so none waits on another), and only the writer records them.
             last_eval = done_steps
             for k, record in enumerate(records):
-                params = _local_copy(agent(state.params, k)) if not population else agent(state.params, k)
+                params = _local_copy(agent(state.params, k))
                 scores, finished, _ = player(params, record.config.seed + EVAL_SEED_OFFSET)
                 minutes = (time.perf_counter() - started) / 60
                 prefix = f"eval at step {done_steps:,} ({minutes:.1f} min)" + (f", seed {record.config.seed}" if population else "")
@@ -405,8 +409,7 @@ def run(args) -> int:
     total = time.perf_counter() - started
     print(f"\ndone: {done_steps:,} agent steps{' per agent' if population else ''} in {total / 60:.1f} min")
     for k, record in enumerate(records):
-        params = agent(state.params, k) if population else _local_copy(state.params)
-        outputs = record.finish(trainer, params)
+        outputs = record.finish(trainer, _local_copy(agent(state.params, k)))
         print(f"{'seed ' + str(record.config.seed) + ': ' if population else ''}{record.episodes} episodes; "
               f"last 10 episodes: raw score {_recent(record.log.rows, 'score'):+.1f}, "
               f"shaped return {_recent(record.log.rows, 'total_reward'):+.0f}")
