@@ -77,7 +77,8 @@ def parse_config(text: str) -> tuple[str, list[str]]:
 
 
 def run_status(run_dir: Path) -> str:
-    """'new', 'partial' (a checkpoint short of the run's total steps) or 'done'."""
+    """'new' (no checkpoint, or no directory), 'partial' (a checkpoint short of the run's total
+    steps) or 'done'."""
     from train import checkpoint
     from train.config import Config
 
@@ -108,7 +109,7 @@ def summarize(label: str, seed: int, run_dir: Path, target: float) -> dict:
         "best_score": max(scores) if scores else math.nan,
         "agent_steps": int(evals[-1]["agent_steps"]) if evals else 0,
         "minutes": evals[-1]["minutes"] if evals else math.nan,
-        "status": run_status(run_dir) if run_dir.exists() else "new",
+        "status": run_status(run_dir),
     }
 
 
@@ -173,7 +174,7 @@ def _fresh(run_dir: Path) -> None:
 def run_sequentially(label, flags, seeds, config_dir: Path, common) -> bool:
     for seed in seeds:
         run_dir = config_dir / f"seed{seed}"
-        status = run_status(run_dir) if run_dir.exists() else "new"
+        status = run_status(run_dir)
         if status == "done":
             print(f"[sweep] {label}/{run_dir.name}: done, not run again", file=sys.stderr)
             continue
@@ -190,7 +191,7 @@ def run_sequentially(label, flags, seeds, config_dir: Path, common) -> bool:
 def run_population(label, flags, seeds, config_dir: Path, common) -> bool:
     from train.run import POPULATION_FILE
 
-    statuses = {run_status(config_dir / f"seed{s}") if (config_dir / f"seed{s}").exists() else "new" for s in seeds}
+    statuses = {run_status(config_dir / f"seed{s}") for s in seeds}
     if statuses == {"done"}:
         print(f"[sweep] {label}: done, not run again", file=sys.stderr)
         return True
