@@ -151,21 +151,6 @@ def test_a_population_writes_one_ordinary_run_directory_per_seed(population_run)
     assert ev.returncode == 0, ev.stderr
 
 
-def test_a_resumed_population_equals_an_uninterrupted_one(population_run, tmp_path):
-    out, _ = population_run
-    part = tmp_path / "part"
-    _train(*TINY, "--seeds", "3", "4", "--total-steps", "256", "--out", str(part))
-    resumed = _train("--resume", str(part), "--total-steps", "512")
-    assert "resumed at step 256" in resumed.stderr
-    for seed in (3, 4):
-        assert (part / f"seed{seed}" / "metrics.csv").read_text() == (out / f"seed{seed}" / "metrics.csv").read_text()
-        with np.load(part / f"seed{seed}" / "checkpoints" / "params.npz") as a, \
-                np.load(out / f"seed{seed}" / "checkpoints" / "params.npz") as b:
-            for name in a.files:
-                if name != "__meta__":
-                    np.testing.assert_array_equal(a[name], b[name])
-
-
 @pytest.mark.parametrize("args, message", [
     (["--seeds", "1", "1"], "invalid --seeds 1 1: seeds must differ"),
     (["--seeds", "1", "2", "--seed", "3"], "give --seed (one run) or --seeds (a population), not both"),
@@ -214,7 +199,10 @@ def test_a_commit_killed_while_renaming_is_finished(tmp_path):
     assert _steps(runs) == ([200, 200], [False, False])
 
 
-def test_sweep_vmap_runs_each_config_s_seeds_as_one_population(tmp_path):
+def test_sweep_vmap_runs_a_config_s_seeds_as_one_population_that_resumes_as_uninterrupted(population_run, tmp_path):
+    """``train.sweep --vmap`` launches one ``train.run --seeds``; its half-length population, resumed
+    by ``train.run --resume``, must equal the fixture's uninterrupted one agent by agent."""
+    whole, _ = population_run
     out = tmp_path / "sweep"
     common = ["--", *TINY, "--total-steps", "256", "--no-progress"]
     cmd = [sys.executable, "-m", "train.sweep", "--out", str(out), "--seeds", "3", "4", "--target", "-21", "--vmap",
@@ -229,3 +217,14 @@ def test_sweep_vmap_runs_each_config_s_seeds_as_one_population(tmp_path):
         assert int(r["agent_steps_to_target"]) == int(first["agent_steps"]) == 256
     again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and again.stderr.count("done, not run again") == 1
+
+    part = out / "b"
+    resumed = _train("--resume", str(part), "--total-steps", "512")
+    assert "resumed at step 256" in resumed.stderr
+    for seed in (3, 4):
+        assert (part / f"seed{seed}" / "metrics.csv").read_text() == (whole / f"seed{seed}" / "metrics.csv").read_text()
+        with np.load(part / f"seed{seed}" / "checkpoints" / "params.npz") as a, \
+                np.load(whole / f"seed{seed}" / "checkpoints" / "params.npz") as b:
+            for name in a.files:
+                if name != "__meta__":
+                    np.testing.assert_array_equal(a[name], b[name])

@@ -58,46 +58,42 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
     assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
 
 
-def test_resume_equals_an_uninterrupted_run(full_run, tmp_path):
-    """Also the determinism test: two runs of one seed (the first leg and the fixture) are compared."""
+def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(full_run, tmp_path):
+    """Killed at a random point after a checkpoint, resumed, the run must equal the fixture's
+    uninterrupted one (also the determinism test: two runs of one seed are compared)."""
     out, _ = full_run
-    part = tmp_path / "part"
-    _train(*TINY, "--total-steps", "384", "--out", str(part), "--gif-frames", "0")
-    _train("--resume", str(part), "--total-steps", "768")
-    assert (part / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
-
-    def scores(path):  # every column but the wall clock
-        return [{k: v for k, v in r.items() if k != "minutes"} for r in _csv(path / "eval.csv")]
-
-    # Evaluations every 256 steps and at the end of each leg: the first leg's end adds one at 384.
-    resumed = scores(part)
-    assert [int(r["agent_steps"]) for r in resumed] == [256, 384, 512, 768]
-    assert [r for r in resumed if r["agent_steps"] != "384"] == scores(out)
-    from train.metrics import load_q_snapshots
-
-    np.testing.assert_array_equal(load_q_snapshots(part / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])
-
-
-def test_sigkilled_run_resumes_from_its_checkpoint(tmp_path):
-    out = tmp_path / "killed"
+    killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "train.run", "--no-progress", *TINY, "--total-steps", "100000",
-                             "--out", str(out)], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    latest = out / "checkpoints" / "latest.npz"
+                             "--out", str(killed)], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    latest = killed / "checkpoints" / "latest.npz"
     deadline = time.time() + 600
     while not latest.exists() and time.time() < deadline:
-        time.sleep(0.5)
-    time.sleep(3)
+        time.sleep(0.2)
+    time.sleep(1.5)  # mid-chunk: rows and Q snapshots past the checkpoint get written, then lost
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     from train import checkpoint
 
     meta = checkpoint.load_meta(latest)
-    rows = _csv(out / "metrics.csv")  # parses: no partial rows
+    rows = _csv(killed / "metrics.csv")  # parses: no partial rows
     assert len(rows) >= meta["episodes"]
-    resumed = _train("--resume", str(out), "--total-steps", str(meta["agent_steps"] + 256), "--gif-frames", "0")
+    assert meta["agent_steps"] < 768, f"killed too late to compare with the 768-step run: {meta}"
+    resumed = _train("--resume", str(killed), "--total-steps", "768")
     assert f"resumed at step {meta['agent_steps']}" in resumed.stderr
-    rows = _csv(out / "metrics.csv")
-    assert [int(r["episode"]) for r in rows] == list(range(len(rows)))
+    assert (killed / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
+
+    def scores(path):  # every column but the wall clock
+        return [{k: v for k, v in r.items() if k != "minutes"} for r in _csv(path / "eval.csv")]
+
+    assert scores(killed) == scores(out)  # evaluations every 256 steps; none written twice
+    from train.metrics import load_q_snapshots
+
+    np.testing.assert_array_equal(load_q_snapshots(killed / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])
+    with np.load(killed / "checkpoints" / "params.npz") as a, np.load(out / "checkpoints" / "params.npz") as b:
+        for name in a.files:
+            if name != "__meta__":
+                np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
 def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(tmp_path):
