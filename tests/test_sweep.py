@@ -11,7 +11,8 @@ from tiny_runs import ROOT, TINY, subprocess_env as _env
 def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path):
     out = tmp_path / "sweep"
     tiny = [a for i, a in enumerate(TINY) if "--seed" not in TINY[max(i - 1, 0) : i + 1]]  # the sweep sets the seed
-    common = ["--", *tiny, "--total-steps", "128", "--eval-every", "128", "--gif-frames", "0", "--no-progress"]
+    # --eval-every past --total-steps: the one evaluation is the one every run makes at its end.
+    common = ["--", *tiny, "--total-steps", "128", "--eval-every", "256", "--gif-frames", "0", "--no-progress"]
     cmd = [sys.executable, "-m", "train.sweep", "--out", str(out), "--seeds", "0", "1", "--target", "-21",
            "--config", "a=--learning-rate 2e-4", *common]
     proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=900)
