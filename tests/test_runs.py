@@ -96,6 +96,40 @@ def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(full_run, tmp_path):
                 np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
+def test_a_resumed_run_evaluates_at_the_uninterrupted_run_s_steps(tmp_path):
+    """Chunk ends off the ``--eval-every`` grid (128-step chunks, an evaluation every 300 steps): a
+    run killed between two evaluations and resumed must evaluate where the uninterrupted run does.
+    (Rounding the resumed step 512 down to 300 moved the next evaluation from 768 to 640; the tiny
+    runs above evaluate every 2 chunks, where both rules agree.) The run loop's own pieces:
+    ``RunRecord`` restored from a checkpoint's meta, and ``evaluation_due``."""
+    from train.config import Config
+    from train.run import Paths, RunRecord, evaluation_due
+
+    config, chunk, target = Config(eval_every=300), 128, 1280
+
+    def leg(root, meta, stop, checkpoint_at=None):
+        (root / "checkpoints").mkdir(parents=True, exist_ok=True)
+        record = RunRecord(Paths.of(root), config, True, meta)
+        done, last, saved = (meta["agent_steps"] if meta else 0), record.last_evaluation(), None
+        while done < stop:
+            done += chunk
+            if evaluation_due(done, last, config.eval_every, target):
+                last = done
+                record.add_evaluation(done, 0.0, {"w": np.zeros(1)}, np.array([-21.0]), np.array([True]),
+                                      lambda m: None)
+            if done == checkpoint_at:
+                saved = record.meta(done, 0.0)
+        return [int(r["agent_steps"]) for r in _csv(root / "eval.csv")], saved
+
+    # 384 is the first chunk end >= 300, 768 >= 384 + 300, 1152 >= 768 + 300, 1280 the run's end.
+    expected = [384, 768, 1152, 1280]
+    assert leg(tmp_path / "whole", None, target)[0] == expected
+    # Killed at 768, after the evaluation there; the last checkpoint was at 512.
+    written, meta = leg(tmp_path / "part", None, 768, checkpoint_at=512)
+    assert written == [384, 768] and meta["evaluations"] == 1
+    assert leg(tmp_path / "part", meta, target)[0] == expected
+
+
 def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(tmp_path):
     out = tmp_path / "nan"
     proc = _train(*TINY, "--total-steps", "2048", "--learning-rate", "1e30", "--out", str(out), check=False)

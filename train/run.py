@@ -202,6 +202,12 @@ def _recent(rows, key, n=10):
     return float(np.mean(vals)) if vals else float("nan")
 
 
+def evaluation_due(done_steps: int, last_eval: int, eval_every: int, target: int) -> bool:
+    """Whether the chunk that ends at ``done_steps`` is followed by a greedy evaluation: the first
+    chunk end at least ``eval_every`` agent steps after the last evaluation, and the run's end."""
+    return done_steps - last_eval >= eval_every or done_steps >= target
+
+
 class RunRecord:
     """One run directory's records as the run goes: episode metrics, Q snapshots, greedy
     evaluations and the best parameters. A population keeps one per agent."""
@@ -223,6 +229,13 @@ class RunRecord:
         if self.writer:
             metrics.save_q_snapshots(self.paths.snapshots, self.episodes, q)
         self.episodes += len(rows)
+
+    def last_evaluation(self) -> int:
+        """The agent step of the last greedy evaluation kept (0 before the first). A resumed run
+        counts its next evaluation from there, as the uninterrupted run does: chunk ends rarely fall
+        on multiples of ``--eval-every``, so rounding the resumed step down would move every later
+        evaluation."""
+        return int(self.evals.rows[-1]["agent_steps"]) if self.evals.rows else 0
 
     def add_evaluation(self, done_steps: int, minutes: float, params, scores, finished, say):
         scores = scores[finished]
@@ -335,7 +348,7 @@ def run(args) -> int:
     done_steps = int(np.asarray(distributed.to_host(state.vector_steps)).reshape(-1)[0]) * config.num_envs
     target = trainer.num_chunks() * per_chunk
     last_checkpoint = done_steps
-    last_eval = done_steps - done_steps % config.eval_every if config.eval_every else 0
+    last_eval = records[0].last_evaluation()
     bar = None
     if not args.no_progress and writer:
         from tqdm import tqdm
@@ -383,7 +396,7 @@ def run(args) -> int:
         elif writer:
             print(f"step {done_steps:,}/{target:,} " + " ".join(f"{k} {v}" for k, v in postfix.items()), file=sys.stderr)
         first_chunk = False
-        if player is not None and (done_steps - last_eval >= config.eval_every or done_steps >= target):
+        if player is not None and evaluation_due(done_steps, last_eval, config.eval_every, target):
             # Every process plays the same evaluation games on its own copy of the parameters
             # (no collective, so none waits on another), and only the writer records them.
             last_eval = done_steps
