@@ -53,8 +53,8 @@ class Config:
     # Reward shaping (PongDQN-v0's RewardShaping). The paper's aligned bonus is +15 per step; summed
     # over a ball's approach (~30 steps) it outweighs a point by ~6x, which makes an endless rally
     # worth more than winning it. The default keeps it at 1/100 of the paper's. The hit bonus is the
-    # paper's: it is paid again in every rally, whoever wins the point, so it never makes a rally
-    # worth more than the points it ends in.
+    # paper's, +30 a return: it teaches returning the ball early, but three returns outweigh a lost
+    # point, so long rallies pay even when lost (benchmarks/README.md, "Solving Pong").
     reward_point: float = _f(75.0, "shaped reward per point the agent scores (paper: +75)")
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
     reward_aligned: float = _f(0.15, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
