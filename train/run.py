@@ -348,7 +348,6 @@ def run(args) -> int:
     done_steps = int(np.asarray(distributed.to_host(state.vector_steps)).reshape(-1)[0]) * config.num_envs
     target = trainer.num_chunks() * per_chunk
     last_checkpoint = done_steps
-    last_eval = records[0].last_evaluation()
     bar = None
     if not args.no_progress and writer:
         from tqdm import tqdm
@@ -396,10 +395,9 @@ def run(args) -> int:
         elif writer:
             print(f"step {done_steps:,}/{target:,} " + " ".join(f"{k} {v}" for k, v in postfix.items()), file=sys.stderr)
         first_chunk = False
-        if player is not None and evaluation_due(done_steps, last_eval, config.eval_every, target):
+        if player is not None and evaluation_due(done_steps, records[0].last_evaluation(), config.eval_every, target):
             # Every process plays the same evaluation games on its own copy of the parameters
             # (no collective, so none waits on another), and only the writer records them.
-            last_eval = done_steps
             for k, record in enumerate(records):
                 params = _local_copy(agent(state.params, k))
                 scores, finished, _ = player(params, record.config.seed + EVAL_SEED_OFFSET)
