@@ -272,3 +272,53 @@ def test_repeat_action_probability_reaches_the_training_env():
     assert stuck == start
     with pytest.raises(ValueError, match="invalid --repeat-action-probability 1.5: must be in"):
         Config(repeat_action_probability=1.5).validate()
+
+
+def test_the_bonus_fade_leaves_the_learner_the_points_alone():
+    """``--bonus-fade-start/end``: before the fade the learner's reward is the env's; after it, the
+    reward of the same trajectory in an env without bonuses (aligned 0, hit 0); in between, the
+    straight line between the two (a quarter of the way along at 3/4 of the window left)."""
+    from train.config import Config
+    from train.loop import learner_reward
+
+    config = Config(bonus_fade_start=1_000, bonus_fade_end=5_000)
+    shaped, params = config.make_env()
+    points_only, _ = Config(reward_aligned=0.0, reward_hit=0.0).make_env()
+
+    def rollout(env):
+        def body(state, k):
+            ka, ks = jax.random.split(k)
+            _, state, reward, *_, info = env.transition(ks, state, jax.random.randint(ka, (), 0, env.num_actions), params)
+            return state, (reward, info)
+
+        _, state = env.initial(jax.random.PRNGKey(0), params)
+        return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(1), 3_000))[1]
+
+    reward, info = jax.jit(lambda: rollout(shaped))()
+    points_reward, _ = jax.jit(lambda: rollout(points_only))()
+    assert float(info["shaping_hit"].sum()) > 0 and float(info["shaping_aligned"].sum()) > 0  # bonuses were paid
+    assert np.any(np.asarray(reward) != np.asarray(points_reward))
+
+    def at(agent_steps):
+        return np.asarray(learner_reward(config, reward, info, jnp.int32(agent_steps)))
+
+    np.testing.assert_array_equal(at(0), np.asarray(reward))
+    np.testing.assert_array_equal(at(1_000), np.asarray(reward))
+    np.testing.assert_allclose(at(5_000), np.asarray(points_reward), rtol=0, atol=1e-4)
+    np.testing.assert_allclose(at(900_000), np.asarray(points_reward), rtol=0, atol=1e-4)
+    # 2,000: (5,000 - 2,000) / 4,000 = 3/4 of the bonuses left.
+    np.testing.assert_allclose(at(2_000), 0.25 * np.asarray(points_reward) + 0.75 * np.asarray(reward), rtol=0, atol=1e-4)
+    assert learner_reward(Config(), reward, info, jnp.int32(10**6)) is reward  # no fade: the env's reward
+
+
+@pytest.mark.parametrize("flags, message", [
+    ({"bonus_fade_start": 500, "bonus_fade_end": 400}, "invalid --bonus-fade-end 400: must be >= --bonus-fade-start 500"),
+    ({"bonus_fade_end": -1}, "invalid --bonus-fade-end -1: must be >= 0"),
+    ({"bonus_fade_start": -5, "bonus_fade_end": 10}, "invalid --bonus-fade-start -5: must be >= 0"),
+    ({"bonus_fade_end": 10, "env": "Pong-v5"}, "invalid --bonus-fade-end 10: fades PongDQN-v0's shaping bonuses"),
+])
+def test_a_bad_bonus_fade_is_refused_by_name(flags, message):
+    from train.config import Config
+
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        Config(**flags).validate()

@@ -59,6 +59,8 @@ class Config:
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
     reward_aligned: float = _f(0.15, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
     reward_hit: float = _f(30.0, "shaped reward per paddle hit (paper: +30)")
+    bonus_fade_start: int = _f(0, "agent step at which the aligned and hit bonuses start to fall linearly to 0 (points and concessions keep their weight)")
+    bonus_fade_end: int = _f(0, "agent step from which the aligned and hit bonuses are 0; 0 = the bonuses keep their weight all run")
     # Exploration
     epsilon_schedule: str = _f("linear", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
     epsilon_start: float = _f(1.0, "initial epsilon")
@@ -95,6 +97,15 @@ class Config:
             bad("lr_decay_start", "must be >= 0")
         if self.lr_decay_end < self.lr_decay_start:
             bad("lr_decay_end", f"must be >= --lr-decay-start {self.lr_decay_start}")
+        if self.bonus_fade_end < 0:
+            bad("bonus_fade_end", "must be >= 0 (0 = no fade)")
+        if self.bonus_fade_end:
+            if self.bonus_fade_start < 0:
+                bad("bonus_fade_start", "must be >= 0")
+            if self.bonus_fade_end < self.bonus_fade_start:
+                bad("bonus_fade_end", f"must be >= --bonus-fade-start {self.bonus_fade_start} (or 0: no fade)")
+            if self.env != "PongDQN-v0":
+                bad("bonus_fade_end", f"fades PongDQN-v0's shaping bonuses; --env {self.env} has none (use 0)")
         if self.epsilon_schedule not in ("episode", "linear"):
             bad("epsilon_schedule", "must be 'episode' or 'linear'")
         if self.devices < 0:

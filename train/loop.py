@@ -210,6 +210,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         actions = jnp.where(explore, shards.take(jax.random.randint(k_random, (n,), 0, a)), jnp.argmax(q, axis=-1))
         obs, env_state, reward, terminated, truncated, info = venv.transition(k_env, state.env_state, actions, env_params)
         done = info["done"]
+        reward = learner_reward(config, reward, info, state.vector_steps * n)
         buffer = replay.add(state.buffer, state.obs, actions, reward * config.reward_scale, done, state.first)
         state = state.replace(env_state=env_state, obs=obs, first=done, buffer=buffer, rng=rng)
         # Sampled every step (a few gathers) so that the cond in ``step`` carries only the learner's
@@ -321,6 +322,19 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         state_specs=state_specs,
         agents=agents,
     )
+
+
+def learner_reward(config: Config, reward, info, agent_steps):
+    """The reward the learner stores for a step taken at ``agent_steps``: the env's, with its aligned
+    and hit bonuses scaled down linearly from 1 at ``bonus_fade_start`` to 0 at ``bonus_fade_end``.
+    The bonuses teach the agent to meet the ball, which it learns long before it learns to score;
+    left in, they keep paying for rallies it loses, so the fade leaves the end of training to the
+    points alone. ``bonus_fade_end`` 0: the env's reward as it is."""
+    if not config.bonus_fade_end:
+        return reward
+    span = max(config.bonus_fade_end - config.bonus_fade_start, 1)
+    weight = jnp.clip((config.bonus_fade_end - agent_steps) / span, 0.0, 1.0).astype(jnp.float32)
+    return reward - (1.0 - weight) * (info["shaping_aligned"] + info["shaping_hit"])
 
 
 def make_mesh(devices: int):
