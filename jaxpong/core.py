@@ -47,6 +47,13 @@ class Environment:
         """Pure step: ``(obs, state, reward, terminated, truncated, info)``."""
         raise NotImplementedError
 
+    def episode_step_limit(self, params) -> int | None:
+        """The most agent steps an episode can last under ``params``' frame cap, or ``None`` where
+        there is no cap (or it is traced). Each step emulates at least one frame until the episode
+        ends, so the cap bounds the steps: a player sizes its scan chunks by it instead of scanning
+        past the end of every game."""
+        return None
+
     def reset_table(self, params):
         """Every outcome of ``initial``: ``(obs[K], state[K])`` such that ``initial(key, params)`` is
         row ``reset_row(key)`` of it, or ``None`` where a reset is not one of a few fixed outcomes.
@@ -91,6 +98,14 @@ class Environment:
         return ""
 
 
+def frame_cap_steps(cap, frames_per_step: int) -> int | None:
+    """Agent steps of ``frames_per_step`` emulated frames that a frame cap allows (``None``: no cap,
+    0, or a traced one)."""
+    if isinstance(cap, jax.core.Tracer) or int(cap) <= 0:
+        return None
+    return -(-int(cap) // frames_per_step)
+
+
 def deterministic_reset_table(env: Environment, params):
     """The one-row table of an env whose reset ignores its key."""
     return jax.tree_util.tree_map(lambda x: x[None], env.initial(jax.random.PRNGKey(0), params))
@@ -117,6 +132,9 @@ class RawPong(Environment):
 
     def reset_row(self, key):
         return jnp.int32(0)
+
+    def episode_step_limit(self, params) -> int | None:
+        return frame_cap_steps(params.max_num_frames_per_episode, 1)
 
     def transition(self, key, state, action, params):
         return raw.step_pure(state, action, params)

@@ -70,6 +70,9 @@ class RewardShaping(Environment):
     def reset_row(self, key):
         return self.env.reset_row(key)
 
+    def episode_step_limit(self, params) -> int | None:
+        return self.env.episode_step_limit(params)
+
     def transition(self, key, state, action, params):
         before = self.env.game_state(state)
         obs, state, raw_reward, terminated, truncated, info = self.env.transition(key, state, action, params)

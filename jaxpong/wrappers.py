@@ -28,7 +28,7 @@ from flax import struct
 from jaxpong import env as raw
 from jaxpong import render
 from jaxpong import pooled as pooled_lib
-from jaxpong.core import Environment, RawPong, deterministic_reset_table, select_tree
+from jaxpong.core import Environment, RawPong, deterministic_reset_table, frame_cap_steps, select_tree
 from jaxpong.resize import AreaResize, area_resize_table, opaque_inf  # noqa: F401  (re-exported)
 from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE, EnvParams, EnvState, initial_state
 
@@ -106,6 +106,9 @@ class AtariEnv(Environment):
 
     def reset_row(self, key):
         return jnp.int32(0)
+
+    def episode_step_limit(self, params) -> int | None:
+        return frame_cap_steps(params.max_num_frames_per_episode, self.frameskip)
 
     def observe(self, state: AtariState):
         return render.render(state.game)
@@ -272,6 +275,10 @@ class AtariPreprocessing(Environment):
     def reset_row(self, key):
         return jnp.maximum(self._noops(key) - 1, 0)
 
+    def episode_step_limit(self, params) -> int | None:
+        inner = self.env.episode_step_limit(params)  # steps of one frame each (frameskip 1)
+        return None if inner is None else -(-inner // self.frame_skip)
+
     def reset_with_noops(self, key, params, noops):
         """Reset, then ``noops`` NOOP steps of the inner env (gymnasium draws 1..noop_max)."""
         key, k0 = jax.random.split(key)
@@ -395,6 +402,9 @@ class FrameStackObservation(Environment):
     def reset_row(self, key):
         return self.env.reset_row(key)
 
+    def episode_step_limit(self, params) -> int | None:
+        return self.env.episode_step_limit(params)
+
     def transition(self, key, state: StackState, action, params):
         obs, inner, reward, terminated, truncated, info = self.env.transition(key, state.inner, action, params)
         stack = jnp.concatenate([state.stack[1:], obs[None]], axis=0)
@@ -445,6 +455,9 @@ class ActionSubset(Environment):
 
     def reset_row(self, key):
         return self.env.reset_row(key)
+
+    def episode_step_limit(self, params) -> int | None:
+        return self.env.episode_step_limit(params)
 
     def transition(self, key, state, action, params):
         return self.env.transition(key, state, self._inner(action), params)

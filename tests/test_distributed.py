@@ -92,7 +92,9 @@ def _assert_same_training(a: Path, b: Path, rtol: float, values: bool = True):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("dist")
-    one = _train(2, "--devices", "1", "--out", str(root / "one"))
+    # The one-device run sees one device, as the one-device resume below does: the two share their
+    # compiled programs (XLA_FLAGS are part of the compilation cache's key).
+    one = _train(1, "--devices", "1", "--out", str(root / "one"))
     two = _train(2, "--devices", "2", "--out", str(root / "two"))
     return root, one, two
 

@@ -23,9 +23,26 @@ from train.config import Config
 # Double-DQN argmax) on the other side of zero, after which Adam's normalised steps let the
 # parameters differ by as much as the updates move them (seen: 1e-3 against 2e-3 after 64 updates)
 # while the losses stay within 0.3%.
-RANDOM_ACTING = Config(num_envs=4, buffer_size=4000, learning_starts=256, chunk_steps=64, batch_size=8,
-                       eval_every=0, probe_states=4, max_num_frames_per_episode=400, epsilon_start=1.0,
-                       epsilon_min=1.0, target_update_every=16, train_every=1)
+# The tiny run's flags (one --seeds instead of --seed), with no GIF; the in-process population below
+# is the config ``train.run --seeds`` builds from them, so the runs of this file compile it once
+# (the persistent cache) instead of twice.
+TINY = [a for i, a in enumerate(RUN_TINY) if "--seed" not in RUN_TINY[max(i - 1, 0) : i + 1]]
+TINY[TINY.index("--gif-frames") + 1] = "0"
+TINY += ["--epsilon-start", "1", "--epsilon-min", "1"]
+
+
+def _config_of(flags):
+    import argparse
+
+    from train.config import add_arguments, from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return from_args(parser.parse_args(flags))
+
+
+RANDOM_ACTING = _config_of(TINY)
+assert RANDOM_ACTING.epsilon_min == 1.0 and RANDOM_ACTING.num_envs == 2 and RANDOM_ACTING.learning_starts == 128
 CHUNKS = 3  # 192 vector steps: updates from vector step 64 on
 
 
@@ -116,9 +133,6 @@ def test_a_population_refuses_several_devices():
 
 
 # --- train.run --seeds ------------------------------------------------------------------------------
-
-TINY = [a for i, a in enumerate(RUN_TINY) if "--seed" not in RUN_TINY[max(i - 1, 0) : i + 1]]  # --seeds instead
-TINY[TINY.index("--gif-frames") + 1] = "0"
 
 @pytest.fixture(scope="module")
 def population_run(tmp_path_factory):

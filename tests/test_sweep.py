@@ -11,10 +11,11 @@ from tiny_runs import ROOT, TINY, subprocess_env as _env
 def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path):
     out = tmp_path / "sweep"
     tiny = [a for i, a in enumerate(TINY) if "--seed" not in TINY[max(i - 1, 0) : i + 1]]  # the sweep sets the seed
-    # --eval-every past --total-steps: the one evaluation is the one every run makes at its end.
+    # --eval-every past --total-steps: the one evaluation is the one every run makes at its end. The
+    # config's flag is one the jitted programs do not read, so the runs share the tiny run's compiles.
     common = ["--", *tiny, "--total-steps", "128", "--eval-every", "256", "--gif-frames", "0", "--no-progress"]
     cmd = [sys.executable, "-m", "train.sweep", "--out", str(out), "--seeds", "0", "1", "--target", "-21",
-           "--config", "a=--learning-rate 2e-4", *common]
+           "--config", "a=--devices 1", *common]
     proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
     with open(out / "sweep.csv", newline="") as f:
@@ -23,7 +24,7 @@ def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path)
     for r in rows:
         run = out / "a" / f"seed{r['seed']}"
         config = json.loads((run / "config.json").read_text())
-        assert config["seed"] == int(r["seed"]) and config["learning_rate"] == 2e-4
+        assert config["seed"] == int(r["seed"]) and config["devices"] == 1
         with open(run / "eval.csv", newline="") as f:
             first = next(csv.DictReader(f))
         # Every score is >= -21: the first evaluation reaches the target.

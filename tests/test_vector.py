@@ -69,6 +69,10 @@ def test_table_resets_and_chunks_equal_emulated_resets_step_for_step():
         runs[name] = record
     ends = sum(int(np.asarray(step[2] | step[3]).sum()) for step in runs["table"][1:])
     assert ends >= 16  # every env reset at least twice
+    # The cap bounds every episode: ceil(150 / 4) steps, fewer by up to 30 no-op frames.
+    limit = env.episode_step_limit(params)
+    lengths = np.concatenate([np.asarray(step[5]["length"])[np.asarray(step[2] | step[3])] for step in runs["table"][1:]])
+    assert limit == 38 and lengths.max() <= limit and lengths.min() >= -(-(150 - 30) // 4)
     assert _leaves_equal(runs["table"], runs["emulated"])
     assert _leaves_equal(runs["table"], runs["chunks of 2"])
 

@@ -68,7 +68,7 @@ def _ale_sticky_decisions(seed, frames, p=0.25):
 def test_sticky_actions_replay_alE_decisions_exactly():
     """With ALE's own per-frame decisions replayed, jaxpong's sticky rule gives ALE's frames."""
     env, params = jaxpong.make("Pong-v5")  # p = 0.25, frameskip 4
-    step = jax.jit(env.step_with_decisions)
+    step, observe = jax.jit(env.step_with_decisions), jax.jit(env.observe)
     seed = 11
     ale = gym.make("ALE/Pong-v5")
     ale.reset(seed=seed)
@@ -78,7 +78,7 @@ def test_sticky_actions_replay_alE_decisions_exactly():
     for a, sticky in zip(_random_actions(2, len(decisions)), decisions):
         ale_obs, ale_r, ale_term, ale_trunc, _ = ale.step(int(a))
         state, r, term, trunc, _ = step(state, int(a), jnp.asarray(sticky), params)
-        np.testing.assert_array_equal(np.asarray(env.observe(state)), ale_obs, err_msg=f"step {steps}")
+        np.testing.assert_array_equal(np.asarray(observe(state)), ale_obs, err_msg=f"step {steps}")
         assert (float(r), bool(term)) == (ale_r, ale_term), steps
         steps += 1
         if ale_term or ale_trunc:
@@ -111,6 +111,31 @@ def test_sticky_repeats_the_previously_executed_action():
     assert int(state.last_action) == 2
     state, *_ = step(state, 0, jnp.array([False]), params)
     assert int(state.last_action) == 0
+
+
+@pytest.mark.parametrize("env_id, ale_id, frameskip", [("Pong-v5", "ALE/Pong-v5", 4), ("PongNoFrameskip-v4", "PongNoFrameskip-v4", 1)])
+def test_the_episode_step_limit_is_where_ale_truncates(env_id, ale_id, frameskip):
+    """An idle agent loses points but not 21 in 402 frames: the cap ends the episode, on the step
+    ALE ends it, which ``episode_step_limit`` must name (and no cap, no limit)."""
+    cap = 402
+    env, params = jaxpong.make(env_id, repeat_action_probability=0.0, max_num_frames_per_episode=cap)
+    ale = gym.make(ale_id, repeat_action_probability=0.0, max_num_frames_per_episode=cap)
+    ale.reset(seed=0)
+    ale_steps, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = ale.step(0)
+        ale_steps += 1
+        assert not terminated
+    assert env.episode_step_limit(params) == ale_steps == -(-cap // frameskip)
+
+    def noop(state, _):
+        _, state, _, terminated, truncated, _ = env.transition(jax.random.PRNGKey(0), state, 0, params)
+        return state, terminated | truncated
+
+    _, state = env.reset(jax.random.PRNGKey(0), params)
+    _, ended = jax.jit(lambda s: jax.lax.scan(noop, s, None, length=ale_steps))(state)
+    assert np.flatnonzero(np.asarray(ended)).tolist() == [ale_steps - 1]
+    assert env.episode_step_limit(params.replace(max_num_frames_per_episode=0)) is None
 
 
 @pytest.fixture(scope="module")

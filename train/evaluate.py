@@ -81,13 +81,12 @@ def load_agent(target: Path, which: str = "params"):
     return config, env, env_params, network, tree["params"]
 
 
-def _play(args, env, env_params, network, params, epsilon):
+def _play(args, env, env_params, network, params, epsilon, player=None):
     """``(scores, cut, running)``: the raw scores, games the frame limit ended before either side won,
-    and (jaxpong, no frame limit) games still going after the player's step limit."""
+    and (jaxpong, no frame limit) games still going after the player's step limit. ``player`` is a
+    ``make_player`` of these episodes, shared by the epsilons (one compile)."""
     if args.backend == "jaxpong":
-        from train.play import play_jaxpong
-
-        scores, finished, cut = play_jaxpong(env, env_params, network, params, args.episodes, args.seed, epsilon)
+        scores, finished, cut = player(params, args.seed, epsilon)
         return scores, cut & finished, ~finished
     from env.dqn_ale import play_ale
 
@@ -100,7 +99,12 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         _, env, env_params, network, params = load_agent(args.target, args.checkpoint)
-        results = [(eps, *_play(args, env, env_params, network, params, eps)) for eps in args.epsilon]
+        player = None
+        if args.backend == "jaxpong":
+            from train.play import make_player
+
+            player = make_player(env, env_params, network, args.episodes)
+        results = [(eps, *_play(args, env, env_params, network, params, eps, player)) for eps in args.epsilon]
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

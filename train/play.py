@@ -18,13 +18,18 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
     agent in deterministic Pong can fall into a rally that repeats until then); a game not
     ``finished`` within ``max_steps`` scores what it has so far.
 
-    The parameters are an argument of the jitted chunk, so a trainer evaluating every so often
-    compiles it once; the host checks between chunks whether every game has ended.
+    The parameters and epsilon are arguments of the jitted chunk, so a trainer evaluating every so
+    often, or an evaluation at several epsilons (``play(params, seed, epsilon)``), compiles it once; the host checks between chunks whether every game has ended. A chunk is no
+    longer than the env's frame cap lets a game last (``episode_step_limit``): every game has ended
+    by then, and the scores do not depend on the chunk length.
     """
+    limit = env.episode_step_limit(env_params)
+    if limit is not None:
+        chunk = min(chunk, limit)
     venv = VectorEnv(env, episodes)
 
     @jax.jit
-    def run(params, carry):
+    def run(params, carry, epsilon):
         def body(c, _):
             obs, state, key, scores, finished, cut = c
             key, k_eps, k_rand, k_env = jax.random.split(key, 4)
@@ -41,13 +46,16 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
 
     start = jax.jit(lambda key: venv.initial(key, env_params))
 
-    def play(params, seed: int):
+    default_epsilon = epsilon
+
+    def play(params, seed: int, epsilon: float | None = None):
+        epsilon = jnp.float32(default_epsilon if epsilon is None else epsilon)
         key = jax.random.PRNGKey(seed)
         key, k0 = jax.random.split(key)
         obs, state = start(k0)
         carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool), jnp.zeros(episodes, bool))
         for _ in range(0, max_steps, chunk):
-            carry = run(params, carry)
+            carry = run(params, carry, epsilon)
             if bool(carry[4].all()):
                 break
         scores, finished, cut = (np.asarray(x) for x in carry[3:6])
