@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from jaxpong import env as raw
 from jaxpong import render
-from jaxpong.state import EnvParams, EnvState
+from jaxpong.state import EnvParams, EnvState, initial_state
 from jaxpong.tree import select_tree  # noqa: F401  (re-exported for wrappers)
 
 
@@ -47,6 +47,11 @@ class Environment:
         """Pure step: ``(obs, state, reward, terminated, truncated, info)``."""
         raise NotImplementedError
 
+    def initial_state(self, key, params):
+        """``initial``'s state alone, for wrappers that draw their own observations (an env whose
+        observation is costly to trace overrides it to skip drawing one)."""
+        return self.initial(key, params)[1]
+
     def episode_step_limit(self, params) -> int | None:
         """The most agent steps an episode can last under ``params``' frame cap, or ``None`` where
         there is no cap (or it is traced). Each step emulates at least one frame until the episode
@@ -77,6 +82,16 @@ class Environment:
         self.check_action(action)
         self.check_params(params)
         return self._jitted("transition")(key, state, action, params)
+
+    def traced(self, name: str):
+        """This env's pure ``initial``, ``transition`` or ``reset_table`` as a nested ``jax.jit``, one
+        per env object. Called inside an outer jit, it is traced once per process and argument
+        shapes: the programs that step one env (a training chunk, its probe states, the evaluation
+        player, the GIF) share one trace of it instead of tracing it each (tracing and lowering,
+        not XLA, are most of a warm-cache start). XLA inlines the call: what runs is unchanged."""
+        if name not in ("initial", "transition", "reset_table"):
+            raise ValueError(f"invalid name {name!r}: traced() wraps 'initial', 'transition' or 'reset_table'")
+        return self._jitted(name)
 
     def _jitted(self, name):
         cache = self.__dict__.setdefault("_jit_cache", {})
@@ -126,6 +141,9 @@ class RawPong(Environment):
 
     def initial(self, key, params):
         return raw.reset_pure(params)
+
+    def initial_state(self, key, params):
+        return initial_state()
 
     def reset_table(self, params):
         return deterministic_reset_table(self, params)

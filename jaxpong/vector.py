@@ -114,10 +114,11 @@ class VectorEnv:
         return self.shards.take(jax.random.split(key, self.num_envs))
 
     def _reset_all(self, key, params):
-        return self._map_envs(lambda k: self.env.initial(k, params), self._env_keys(key))
+        initial = self.env.traced("initial")
+        return self._map_envs(lambda k: initial(k, params), self._env_keys(key))
 
     def initial(self, key, params):
-        table = self.env.reset_table(params)
+        table = self.env.traced("reset_table")(params)
         if table is None:
             obs, env_state = self._reset_all(key, params)
         else:
@@ -143,8 +144,9 @@ class VectorEnv:
 
     def transition(self, key, state: VectorState, actions, params):
         key_step, key_reset = jax.random.split(key)
+        transition = self.env.traced("transition")
         obs, env_state, reward, terminated, truncated, info = self._map_envs(
-            lambda k, s, a: self.env.transition(k, s, a, params), self._env_keys(key_step), state.env_state, actions
+            lambda k, s, a: transition(k, s, a, params), self._env_keys(key_step), state.env_state, actions
         )
         done = terminated | truncated
         raw_reward = info.get("raw_reward", reward)

@@ -98,8 +98,11 @@ class AtariEnv(Environment):
 
     def initial(self, key, params):
         """ALE's reset: deterministic; the previous action becomes NOOP."""
-        state = AtariState(game=initial_state(), last_action=jnp.int32(0))
+        state = self.initial_state(key, params)
         return self.observe(state), state
+
+    def initial_state(self, key, params):
+        return AtariState(game=initial_state(), last_action=jnp.int32(0))
 
     def reset_table(self, params):
         return deterministic_reset_table(self, params)
@@ -282,13 +285,13 @@ class AtariPreprocessing(Environment):
     def reset_with_noops(self, key, params, noops):
         """Reset, then ``noops`` NOOP steps of the inner env (gymnasium draws 1..noop_max)."""
         key, k0 = jax.random.split(key)
-        _, inner = self.env.initial(k0, params)
+        inner = self.env.initial_state(k0, params)
 
         def noop(i, carry):
             inner, key = carry
             key, k_step, k_reset = jax.random.split(key, 3)
             stepped, _, terminated, truncated, _ = self.env.step_state(k_step, inner, 0, params)
-            _, fresh = self.env.initial(k_reset, params)
+            fresh = self.env.initial_state(k_reset, params)
             stepped = select_tree(terminated | truncated, fresh, stepped)
             return select_tree(i < noops, stepped, inner), key
 

@@ -138,6 +138,20 @@ def test_the_episode_step_limit_is_where_ale_truncates(env_id, ale_id, frameskip
     assert env.episode_step_limit(params.replace(max_num_frames_per_episode=0)) is None
 
 
+def test_initial_state_is_the_state_initial_returns_and_traced_takes_only_pure_functions():
+    from jaxpong.core import RawPong
+
+    key = jax.random.PRNGKey(5)
+    for env in (jaxpong.make("Pong-v5")[0], jaxpong.make("PongNoFrameskip-v4")[0], RawPong()):
+        params = env.default_params()
+        _, state = env.initial(key, params)
+        for a, b in zip(jax.tree_util.tree_leaves(env.initial_state(key, params)), jax.tree_util.tree_leaves(state), strict=True):
+            np.testing.assert_array_equal(a, b)
+    env, params = jaxpong.make("PongDQN-v0")
+    with pytest.raises(ValueError, match="invalid name 'step'.*'initial', 'transition' or 'reset_table'"):
+        env.traced("step")
+
+
 @pytest.fixture(scope="module")
 def preprocessing():
     env = W.AtariPreprocessing(W.AtariEnv(frameskip=1), noop_max=30)

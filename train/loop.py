@@ -149,12 +149,12 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
     def collect_probe(key):
         """``probe_states`` observations from one env under uniformly random actions, 8 steps apart."""
         key_reset, key_run = jax.random.split(key)
-        obs, state = env.initial(key_reset, env_params)
+        obs, state = env.traced("initial")(key_reset, env_params)
 
         def body(carry, k):
             obs, state = carry
             ka, ks = jax.random.split(k)
-            obs, state, *_ = env.transition(ks, state, jax.random.randint(ka, (), 0, a), env_params)
+            obs, state, *_ = env.traced("transition")(ks, state, jax.random.randint(ka, (), 0, a), env_params)
             return (obs, state), obs
 
         _, seen = jax.lax.scan(body, (obs, state), jax.random.split(key_run, 8 * config.probe_states))

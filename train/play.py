@@ -77,12 +77,12 @@ def record_game(env, env_params, network, params, seed: int, max_steps: int):
 
     @jax.jit
     def run(key):
-        obs, state = env.initial(key, env_params)
+        obs, state = env.traced("initial")(key, env_params)
 
         def body(c, k):
             obs, state, done = c
             action = jnp.argmax(network.apply(params, obs[None])[0])
-            obs, new_state, _, terminated, truncated, _ = env.transition(k, state, action, env_params)
+            obs, new_state, _, terminated, truncated, _ = env.traced("transition")(k, state, action, env_params)
             frame = render.render(env.game_state(new_state))
             return (obs, new_state, done | terminated | truncated), (frame, done)
 
