@@ -32,13 +32,10 @@ TINY += ["--epsilon-start", "1", "--epsilon-min", "1"]
 
 
 def _config_of(flags):
-    import argparse
+    from train.config import from_args
+    from train.run import parse_args
 
-    from train.config import add_arguments, from_args
-
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    return from_args(parser.parse_args(flags))
+    return from_args(parse_args(flags))
 
 
 RANDOM_ACTING = _config_of(TINY)

@@ -81,10 +81,10 @@ def load_agent(target: Path, which: str = "params"):
     return config, env, env_params, network, tree["params"]
 
 
-def _play(args, env, env_params, network, params, epsilon, player=None):
+def _play(args, env, env_params, network, params, epsilon, player):
     """``(scores, cut, running)``: the raw scores, games the frame limit ended before either side won,
     and (jaxpong, no frame limit) games still going after the player's step limit. ``player`` is a
-    ``make_player`` of these episodes, shared by the epsilons (one compile)."""
+    ``make_player`` of these episodes, shared by the epsilons (one compile); None for ALE."""
     if args.backend == "jaxpong":
         scores, finished, cut = player(params, args.seed, epsilon)
         return scores, cut & finished, ~finished
