@@ -130,6 +130,13 @@ def write_table(out: Path, rows: list[dict], target: float) -> str:
         f.write(("\n".join(text) + "\n").encode())
 
     atomic_write(out / "sweep.csv", write_csv)
+    text = markdown_table(rows, target)
+    atomic_write(out / "sweep.md", lambda f: f.write(text.encode()))
+    return text
+
+
+def markdown_table(rows: list[dict], target: float) -> str:
+    """The per-run table, then per config the seeds that reached the target and their median minutes."""
     lines = [f"| config | seed | minutes to +{target:g} | agent steps to +{target:g} | final score | best score | "
              f"agent steps | minutes | status |", "|---|---|---|---|---|---|---|---|---|"]
     lines += ["| " + " | ".join(_cell(r[c]) for c in TABLE_COLUMNS) + " |" for r in rows]
@@ -142,9 +149,7 @@ def write_table(out: Path, rows: list[dict], target: float) -> str:
         median = statistics.median_low(ordered) if ordered else math.nan
         lines.append(f"| {label} | {len(mine)} | {len(hits)} of {len(mine)} | "
                      f"{_cell(median) if math.isfinite(median) else '- (not reached by half)'} |")
-    text = "\n".join(lines) + "\n"
-    atomic_write(out / "sweep.md", lambda f: f.write(text.encode()))
-    return text
+    return "\n".join(lines) + "\n"
 
 
 def draw_curves(label: str, seeds, config_dir: Path, target: float):

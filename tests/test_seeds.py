@@ -1,0 +1,66 @@
+"""``train.seeds``: the table and figure over published run directories, each seed read from its config."""
+
+import subprocess
+import sys
+
+import pytest
+
+from tiny_runs import ROOT, subprocess_env
+from train import seeds
+from train.config import Config
+
+HEADER = "agent_steps,minutes,episodes,mean_score,std_score,min_score,max_score\n"
+
+
+def _run_dir(root, name, seed, scores_by_minute):
+    run = root / name
+    run.mkdir()
+    (run / "config.json").write_text(Config(seed=seed).to_json())
+    lines = [f"{50_000 * (i + 1)},{minutes},10,{score},0.0,{score},{score}\n"
+             for i, (minutes, score) in enumerate(scores_by_minute)]
+    (run / "eval.csv").write_text(HEADER + "".join(lines))
+    return run
+
+
+def test_seeds_tables_each_run_under_the_seed_its_config_names_and_draws_them(tmp_path, capsys):
+    # Named out of seed order, and the names say nothing of the seed: the seed comes from config.json.
+    a = _run_dir(tmp_path, "first", 2, [(5.0, -21.0), (11.5, 18.0), (17.0, 20.0)])
+    b = _run_dir(tmp_path, "second", 0, [(6.0, -21.0), (12.0, 3.0), (18.5, 19.0)])
+    c = _run_dir(tmp_path, "third", 1, [(5.5, -20.0), (11.0, 2.0), (16.5, -4.0)])
+    figure = tmp_path / "figs" / "seeds.png"
+    assert seeds.main([str(a), str(b), str(c), "--figure", str(figure), "--label", "defaults"]) == 0
+    out = capsys.readouterr().out
+    # seed 2 reaches +18 at its second evaluation (100,000 steps, 11.5 min), seed 0 at its third
+    # (150,000, 18.5 min), seed 1 never: the median of {11.5, 18.5, never} is 18.5.
+    assert "| defaults | 2 | 11.5 | 100,000 | 20.0 | 20.0 | 150,000 | 17.0 | new |" in out
+    assert "| defaults | 0 | 18.5 | 150,000 | 19.0 | 19.0 | 150,000 | 18.5 | new |" in out
+    assert "| defaults | 1 | - | - | -4.0 | 2.0 | 150,000 | 16.5 | new |" in out
+    assert "| defaults | 3 | 2 of 3 | 18.5 |" in out
+    assert figure.stat().st_size > 1000 and f"figure: {figure}" in out
+
+
+def test_seeds_refuses_two_runs_of_one_seed_and_directories_that_are_not_runs(tmp_path, capsys):
+    a = _run_dir(tmp_path, "a", 0, [(5.0, -21.0)])
+    b = _run_dir(tmp_path, "b", 0, [(5.0, -20.0)])
+    assert seeds.main([str(a), str(b)]) == 2
+    assert f"{a} and {b} are both seed 0" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert seeds.main([str(a), str(empty)]) == 2
+    assert f"{empty} is not a run directory: it has no config.json" in capsys.readouterr().err
+    (b / "eval.csv").unlink()
+    assert seeds.main([str(b)]) == 2
+    assert f"{b} has no eval.csv" in capsys.readouterr().err
+    (a / "config.json").write_text('{"seed": 0\n"num_envs": 8}')
+    assert seeds.main([str(a)]) == 2
+    assert f"{a / 'config.json'} is not valid JSON" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        seeds.main([str(a), "--figure", str(tmp_path / "seeds.pdf")])
+    assert "must name a .png file" in capsys.readouterr().err
+
+
+def test_seeds_cli_error_is_one_line_without_a_traceback(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "train.seeds", str(tmp_path / "missing")], cwd=ROOT,
+                          env=subprocess_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert "missing is not a run directory" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,71 @@
+"""``python -m train.seeds``: the table and learning-curve figure of finished runs that differ only by seed.
+
+    python -m train.seeds results/pong-dqn-seed0 results/pong-dqn-seed1 results/pong-dqn-seed2 \\
+        --figure results/pong-dqn-seeds.png --title "The defaults: greedy evaluations over seeds"
+
+``train.sweep`` reports the runs it launched itself (``OUT/<label>/seed<k>``); published results live
+elsewhere under names of their own, so this reads any run directories, takes each one's seed from its
+``config.json``, prints the sweep's Markdown table over them (minutes and agent steps to the first
+greedy evaluation at ``--target``, last and best scores, the median over the seeds) and draws
+``train.plots.draw_seeds``: each seed, their mean and range, against agent steps and against minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from train.config import Config
+from train.plots import draw_seeds
+from train.sweep import markdown_table, read_evals, summarize
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m train.seeds", description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", type=Path, nargs="+", help="run directories (each with config.json and eval.csv)")
+    p.add_argument("--figure", type=Path, help="where to draw the curves over the seeds (a .png); none if left out")
+    p.add_argument("--title", default=None, help="the figure's title (default: greedy evaluations over seeds ...)")
+    p.add_argument("--label", default="runs", help="the runs' name in the table's config column (default 'runs')")
+    p.add_argument("--target", type=float, default=18.0, help="greedy mean score that counts as solved (default 18)")
+    args = p.parse_args(argv)
+    if args.figure is not None and args.figure.suffix.lower() != ".png":
+        p.error(f"--figure {args.figure} must name a .png file")
+    return args
+
+
+def seeds_of(runs: list[Path]) -> dict[int, Path]:
+    """Each run directory by the seed its config names; ValueError for a directory that is not a
+    run, or two runs of one seed (their curves would be drawn as one)."""
+    by_seed: dict[int, Path] = {}
+    for run in runs:
+        config = run / "config.json"
+        if not config.is_file():
+            raise ValueError(f"{run} is not a run directory: it has no config.json")
+        if not (run / "eval.csv").is_file():
+            raise ValueError(f"{run} has no eval.csv: the run has made no greedy evaluation yet")
+        seed = Config.load(config).seed
+        if seed in by_seed:
+            raise ValueError(f"{by_seed[seed]} and {run} are both seed {seed}: give one run per seed")
+        by_seed[seed] = run
+    return by_seed
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        by_seed = seeds_of(args.runs)
+        rows = [summarize(args.label, seed, run, args.target) for seed, run in by_seed.items()]
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(markdown_table(rows, args.target))
+    if args.figure is not None:
+        title = args.title or f"greedy evaluations over seeds {', '.join(map(str, by_seed))}"
+        path = draw_seeds({seed: read_evals(run) for seed, run in by_seed.items()}, args.figure, title, args.target)
+        print(f"figure: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
