@@ -12,10 +12,10 @@ from train.config import Config
 HEADER = "agent_steps,minutes,episodes,mean_score,std_score,min_score,max_score\n"
 
 
-def _run_dir(root, name, seed, scores_by_minute):
+def _run_dir(root, name, seed, scores_by_minute, total_steps=150_000):
     run = root / name
     run.mkdir()
-    (run / "config.json").write_text(Config(seed=seed).to_json())
+    (run / "config.json").write_text(Config(seed=seed, total_steps=total_steps).to_json())
     lines = [f"{50_000 * (i + 1)},{minutes},10,{score},0.0,{score},{score}\n"
              for i, (minutes, score) in enumerate(scores_by_minute)]
     (run / "eval.csv").write_text(HEADER + "".join(lines))
@@ -26,14 +26,16 @@ def test_seeds_tables_each_run_under_the_seed_its_config_names_and_draws_them(tm
     # Named out of seed order, and the names say nothing of the seed: the seed comes from config.json.
     a = _run_dir(tmp_path, "first", 2, [(5.0, -21.0), (11.5, 18.0), (17.0, 20.0)])
     b = _run_dir(tmp_path, "second", 0, [(6.0, -21.0), (12.0, 3.0), (18.5, 19.0)])
-    c = _run_dir(tmp_path, "third", 1, [(5.5, -20.0), (11.0, 2.0), (16.5, -4.0)])
+    # Seed 1 stopped short of its total steps: published without a resumable checkpoint, it is not done.
+    c = _run_dir(tmp_path, "third", 1, [(5.5, -20.0), (11.0, 2.0), (16.5, -4.0)], total_steps=400_000)
     figure = tmp_path / "figs" / "seeds.png"
     assert seeds.main([str(a), str(b), str(c), "--figure", str(figure), "--label", "defaults"]) == 0
     out = capsys.readouterr().out
     # seed 2 reaches +18 at its second evaluation (100,000 steps, 11.5 min), seed 0 at its third
-    # (150,000, 18.5 min), seed 1 never: the median of {11.5, 18.5, never} is 18.5.
-    assert "| defaults | 2 | 11.5 | 100,000 | 20.0 | 20.0 | 150,000 | 17.0 | new |" in out
-    assert "| defaults | 0 | 18.5 | 150,000 | 19.0 | 19.0 | 150,000 | 18.5 | new |" in out
+    # (150,000, 18.5 min), seed 1 never: the median of {11.5, 18.5, never} is 18.5. Seeds 0 and 2
+    # evaluated at their last step, 150,000: done.
+    assert "| defaults | 2 | 11.5 | 100,000 | 20.0 | 20.0 | 150,000 | 17.0 | done |" in out
+    assert "| defaults | 0 | 18.5 | 150,000 | 19.0 | 19.0 | 150,000 | 18.5 | done |" in out
     assert "| defaults | 1 | - | - | -4.0 | 2.0 | 150,000 | 16.5 | new |" in out
     assert "| defaults | 3 | 2 of 3 | 18.5 |" in out
     assert figure.stat().st_size > 1000 and f"figure: {figure}" in out

@@ -78,12 +78,16 @@ def parse_config(text: str) -> tuple[str, list[str]]:
 
 def run_status(run_dir: Path) -> str:
     """'new' (no checkpoint, or no directory), 'partial' (a checkpoint short of the run's total
-    steps) or 'done'."""
+    steps) or 'done'. A published run keeps no resumable checkpoint (``results/`` drops the replay
+    buffer's ``latest.npz``); its final evaluation, made after the last step, says it is done."""
     from train import checkpoint
     from train.config import Config
 
     latest = run_dir / "checkpoints" / "latest.npz"
     if not latest.is_file():
+        evals = read_evals(run_dir)
+        if evals and evals[-1]["agent_steps"] >= Config.load(run_dir / "config.json").total_steps:
+            return "done"
         return "new"
     total = Config.load(run_dir / "config.json").total_steps
     return "done" if checkpoint.load_meta(latest)["agent_steps"] >= total else "partial"
