@@ -315,20 +315,25 @@ class AtariPreprocessing(Environment):
             ends = ~done & (terminated | truncated)
             return (inner, reward, done | ends, agg), (~done & ~ends, terminated, truncated)
 
-        # The frames gymnasium does not keep are emulated in a scan. The last two are grabbed (as
-        # game states, not pixels) into the buffers gymnasium grabs them into; it breaks out of the
-        # loop before grabbing the frame that ended the episode.
+        # Every frame is emulated in one scan, which compiles the game's logic once (unrolled, each
+        # frame was another copy of it for XLA to compile). The scan hands out each frame's game
+        # state; the last two are grabbed (as game states, not pixels) into the buffers gymnasium
+        # grabs them into. It breaks out of the loop before grabbing the frame that ended the episode.
+        def frame(carry, k):
+            carry, (grab, terminated, truncated) = advance(carry, k)
+            return carry, (self.env.game_state(carry[0]), grab, terminated, truncated)
+
         carry = (state.inner, jnp.float32(0), jnp.bool_(False), _frame_info_zero())
-        if self.frame_skip > 2:
-            carry, _ = jax.lax.scan(advance, carry, keys[: self.frame_skip - 2])
+        carry, (games, grabs, terms, truncs) = jax.lax.scan(frame, carry, keys)
+        at = lambda i: jax.tree_util.tree_map(lambda x: x[i], games)  # noqa: E731
         pooled, previous, previous_valid = state.pooled, state.previous, state.previous_valid
         grab_previous = jnp.bool_(False)
         if self.frame_skip >= 2:
-            carry, (grab_previous, _, _) = advance(carry, keys[self.frame_skip - 2])
-            previous = select_tree(grab_previous, self.env.game_state(carry[0]), previous)
+            grab_previous = grabs[self.frame_skip - 2]
+            previous = select_tree(grab_previous, at(self.frame_skip - 2), previous)
             previous_valid = previous_valid | grab_previous
-        carry, (grab, term, trunc) = advance(carry, keys[self.frame_skip - 1])
-        pooled = select_tree(grab, pooled_lib.single(self.env.game_state(carry[0])), pooled)
+        grab, term, trunc = grabs[-1], terms[-1], truncs[-1]
+        pooled = select_tree(grab, pooled_lib.single(at(self.frame_skip - 1)), pooled)
         inner, reward, _, agg = carry
         if self.frame_skip > 1:  # in place, as gymnasium's np.maximum(out=buf[0])
             pooled = pooled_lib.union(pooled, previous, grab_previous)
