@@ -1,14 +1,11 @@
 """Shared test set-up: a persistent XLA compilation cache (compiling dominates CPU test time) and
 the ``--run-slow`` switch for the long parity sweeps."""
 
-import os
-from pathlib import Path
-
 import jax
 import pytest
+from tiny_runs import CACHE
 
-_CACHE = Path(os.environ.get("JAXPONG_TEST_CACHE", Path(__file__).resolve().parents[1] / ".jax_cache"))
-jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# The suite's persistent compilation cache, shared by the pytest workers and every subprocess.
+CACHE = Path(os.environ.get("JAXPONG_TEST_CACHE", ROOT / ".jax_cache"))
 
 TINY = [
     "--num-envs", "2", "--chunk-steps", "64", "--buffer-size", "2000", "--learning-starts", "128",
@@ -19,7 +21,7 @@ TINY = [
 
 def subprocess_env():
     env = dict(os.environ)
-    env["JAX_COMPILATION_CACHE_DIR"] = str(ROOT / ".jax_cache")
+    env["JAX_COMPILATION_CACHE_DIR"] = str(CACHE)
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     return env
