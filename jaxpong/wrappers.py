@@ -315,17 +315,19 @@ class AtariPreprocessing(Environment):
             ends = ~done & (terminated | truncated)
             return (inner, reward, done | ends, agg), (~done & ~ends, terminated, truncated)
 
-        # Every frame is emulated in one scan, which compiles the game's logic once (unrolled, each
-        # frame was another copy of it for XLA to compile). The scan hands out each frame's game
-        # state; the last two are grabbed (as game states, not pixels) into the buffers gymnasium
-        # grabs them into. It breaks out of the loop before grabbing the frame that ended the episode.
+        # All frames are emulated in one scan, so XLA compiles the game's logic once whatever the
+        # frame skip. The scan hands out each frame's game state; the last two are grabbed (as game
+        # states, not pixels) into the buffers gymnasium grabs them into. It breaks out of the loop
+        # before grabbing the frame that ended the episode.
         def frame(carry, k):
             carry, (grab, terminated, truncated) = advance(carry, k)
             return carry, (self.env.game_state(carry[0]), grab, terminated, truncated)
 
+        def at(i):
+            return jax.tree_util.tree_map(lambda x: x[i], games)
+
         carry = (state.inner, jnp.float32(0), jnp.bool_(False), _frame_info_zero())
         carry, (games, grabs, terms, truncs) = jax.lax.scan(frame, carry, keys)
-        at = lambda i: jax.tree_util.tree_map(lambda x: x[i], games)  # noqa: E731
         pooled, previous, previous_valid = state.pooled, state.previous, state.previous_valid
         grab_previous = jnp.bool_(False)
         if self.frame_skip >= 2:

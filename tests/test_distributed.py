@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -17,9 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiny_runs import CACHE
-
-ROOT = Path(__file__).resolve().parents[1]
+from tiny_runs import ROOT, subprocess_env
 
 # Fully random actions (epsilon 1 throughout): the acting does not depend on the parameters, so
 # both runs see the same transitions, and only the updates' floating-point sums can differ.
@@ -34,12 +31,10 @@ UPDATES = (TOTAL - 128) // 2  # one update per vector step once learning starts:
 
 
 def _env(devices: int):
-    env = dict(os.environ)
+    """The tests' subprocess environment (shared compilation cache), with ``devices`` CPU devices."""
+    env = subprocess_env()
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     env["JAX_PLATFORMS"] = "cpu"
-    env["JAX_COMPILATION_CACHE_DIR"] = str(CACHE)
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
