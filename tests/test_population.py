@@ -47,6 +47,14 @@ def _host(tree):
     return jax.tree_util.tree_map(np.array, tree)  # copies: run_chunk donates its input
 
 
+def _on_device(trainer, tree):
+    """Host arrays put back as ``train.run --resume`` puts a checkpoint back, so these chunks run
+    the programs that train.run compiles (and caches) for the runs below."""
+    from train import distributed
+
+    return distributed.to_devices(tree, trainer.state_shardings(tree))
+
+
 def _chunks(trainer, state, count):
     outs = []
     for _ in range(count):
@@ -64,17 +72,17 @@ def alone_and_together():
     alone = {}
     for seed in (3, 4):
         init = _host(one.init(jax.random.PRNGKey(seed)))
-        before_last, out = _chunks(one, jax.tree_util.tree_map(jnp.asarray, init), CHUNKS - 1)
+        before_last, out = _chunks(one, _on_device(one, init), CHUNKS - 1)
         before_last = _host(before_last)
-        last, last_out = _chunks(one, jax.tree_util.tree_map(jnp.asarray, before_last), 1)
+        last, last_out = _chunks(one, _on_device(one, before_last), 1)
         alone[seed] = dict(init=init, before_last=before_last, state=_host(last), last_out=last_out,
                            out={k: np.concatenate([out[k], last_out[k]]) for k in out})
     keys = jnp.stack([jax.random.PRNGKey(3), jax.random.PRNGKey(4)])
     init = _host(population.init(keys))
-    state, out = _chunks(population, jax.tree_util.tree_map(jnp.asarray, init), CHUNKS)
+    state, out = _chunks(population, _on_device(population, init), CHUNKS)
     # The last chunk again, from the one-agent runs' own states stacked into a population.
-    stacked = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), alone[3]["before_last"], alone[4]["before_last"])
-    _, last_out = _chunks(population, stacked, 1)
+    stacked = jax.tree_util.tree_map(lambda a, b: np.stack([a, b]), alone[3]["before_last"], alone[4]["before_last"])
+    _, last_out = _chunks(population, _on_device(population, stacked), 1)
     return alone, population, dict(init=init, state=_host(state), out=out, last_out=last_out)
 
 
@@ -120,6 +128,22 @@ def test_the_agents_of_a_population_are_independent(alone_and_together):
     pa = jax.tree_util.tree_leaves(population.agent_state(together["state"], 0).params)[0]
     pb = jax.tree_util.tree_leaves(population.agent_state(together["state"], 1).params)[0]
     assert np.abs(pa - pb).max() > 1e-3
+
+
+@pytest.mark.parametrize("agents", [0, 2])
+def test_a_checkpoint_put_back_runs_the_chunk_program_a_fresh_state_runs(agents):
+    """A fresh init, a chunk's output and a checkpoint put back by ``state_shardings`` (as ``train.run
+    --resume`` does) are placed alike, so the chunk compiles one program for all three. (A resumed
+    one-agent run compiled a second one, 25 s on an AMD EPYC, and a population one too.)"""
+    from train.loop import make_train
+
+    trainer = make_train(RANDOM_ACTING, agents=agents)
+    key = jnp.stack([jax.random.PRNGKey(3), jax.random.PRNGKey(4)]) if agents else jax.random.PRNGKey(3)
+    state, _ = trainer.run_chunk(trainer.init(key))
+    state, _ = trainer.run_chunk(state)
+    restored = _on_device(trainer, _host(state))
+    trainer.run_chunk(restored)
+    assert trainer.run_chunk._cache_size() == 1
 
 
 def test_a_population_refuses_several_devices():

@@ -19,13 +19,14 @@ compute what one device computes with the same global env count and batch.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
-from jax.sharding import NamedSharding
+from jax.sharding import NamedSharding, SingleDeviceSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxpong.sharding import Shards
@@ -91,7 +92,14 @@ class Trainer:
         return math.ceil(self.config.total_steps / self.agent_steps_per_chunk)
 
     def state_shardings(self, state):
-        """``NamedSharding`` of every leaf of ``state`` (e.g. a checkpoint being put back on devices)."""
+        """``NamedSharding`` of every leaf of ``state`` (e.g. a checkpoint being put back on devices).
+        On one device, each leaf is placed as a chunk returns it (a population's chunk is a plain
+        ``jit``, one agent's a one-device ``shard_map`` that replicates): a state placed any other
+        way would make the chunk compile a second program for it."""
+        if self.agents:
+            return jax.tree_util.tree_map(lambda _: SingleDeviceSharding(self.mesh.devices.flat[0]), state)
+        if self.mesh.size == 1:
+            return jax.tree_util.tree_map(lambda _: NamedSharding(self.mesh, P()), state)
         return jax.tree_util.tree_map(
             lambda spec, sub: jax.tree_util.tree_map(lambda _: NamedSharding(self.mesh, spec), sub),
             self.state_specs, state, is_leaf=lambda x: isinstance(x, P))
@@ -160,26 +168,46 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         _, seen = jax.lax.scan(body, (obs, state), jax.random.split(key_run, 8 * config.probe_states))
         return seen[7::8]
 
-    def init(rng):
-        rng, k_net, k_env, k_probe = jax.random.split(rng, 4)
-        obs, env_state = venv.initial(k_env, env_params)
-        params = network.init(k_net, obs[:1])
+    # ``init`` in pieces, each a function of the few settings it reads. On one device each piece is
+    # its own jitted program, so a persistent compilation cache (``JAX_COMPILATION_CACHE_DIR``)
+    # shares it between configs that differ elsewhere (a sweep's learning rates, a test's epsilon)
+    # and a population reuses its agent's programs; compiled cold, the pieces take as long as the
+    # one program did. Under ``shard_map`` (several devices) they are traced into one program.
+    def init_network(key):
+        params = network.init(key, jnp.zeros((1,) + env.observation_shape, env.observation_dtype))
+        return params, params, optimizer.init(params)
+
+    def init_envs(key_envs, key_probe):
+        """The envs' first states and the probe observations: one program, whose env logic XLA
+        compiles once for both."""
+        return venv.initial(key_envs, env_params), collect_probe(key_probe)
+
+    def assemble(rng, learner, envs, with_buffer=True):
+        params, target_params, opt_state = learner
+        (obs, env_state), probe_obs = envs
         return TrainState(
             params=params,
-            target_params=params,
-            opt_state=optimizer.init(params),
+            target_params=target_params,
+            opt_state=opt_state,
             env_state=env_state,
             obs=obs,
             first=jnp.ones(local_n, bool),
-            buffer=replay.init((config.buffer_size // n) * local_n, local_n, frame_shape),
+            buffer=replay.init((config.buffer_size // n) * local_n, local_n, frame_shape) if with_buffer else None,
             acc=_zero_acc(local_n),
-            probe_obs=collect_probe(k_probe),
+            probe_obs=probe_obs,
             epsilon=jnp.float32(config.epsilon_start),
             rng=rng,
             vector_steps=jnp.int32(0),
             updates=jnp.int32(0),
             episodes=jnp.int32(0),
         )
+
+    def make_init(network_piece, envs_piece, assemble_piece):
+        def init(rng):
+            rng, k_net, k_env, k_probe = jax.random.split(rng, 4)
+            return assemble_piece(rng, network_piece(k_net), envs_piece(k_env, k_probe))
+
+        return init
 
     def epsilon_after(state: TrainState, finished):
         if config.epsilon_schedule == "episode":
@@ -298,14 +326,30 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
                              vector_steps=P(), updates=P(), episodes=P())
     per_env = {k: steps_env_axis for k in ("done", "total_reward", "score", "length", "mean_q", "max_q", "loss", "epsilon")}
     out_specs = per_env | {"probe_q": P(), "nan_loss": P()}
+    pieces = (jax.jit(init_network), jax.jit(init_envs))
     if agents:
-        # One device: the agent axis is vmapped, nothing is sharded.
+        # One device: the agent axis is vmapped, nothing is sharded. The agents start from the
+        # one-agent init, stacked; their replay buffers start empty with the agent axis in place.
         state_specs = jax.tree_util.tree_map(lambda _: P(), state_specs, is_leaf=lambda x: isinstance(x, P))
-        init_fn, chunk_fn = jax.vmap(init), run_chunk
+        agent_init = make_init(*pieces, jax.jit(functools.partial(assemble, with_buffer=False)))
+        empty = jax.eval_shape(lambda: replay.init((config.buffer_size // n) * local_n, local_n, frame_shape))
+
+        def init_fn(keys):
+            stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[agent_init(keys[k]) for k in range(agents)])
+            state = stacked.replace(buffer=jax.tree_util.tree_map(lambda x: jnp.zeros((agents,) + x.shape, x.dtype), empty))
+            return jax.device_put(state, SingleDeviceSharding(mesh.devices.flat[0]))  # committed, as a chunk returns it
+
+        chunk_fn = run_chunk
     else:
         # check_vma off: replicated values (parameters after the averaged update, epsilon after the
         # summed episode count) are equal on every device by construction, which the checker cannot see.
-        init_fn = jax.shard_map(init, mesh=mesh, in_specs=P(), out_specs=state_specs, check_vma=False)
+        if mesh.size == 1:
+            # Placed as a chunk returns its state (and as ``state_shardings`` puts back a checkpoint),
+            # so every call of the chunk, fresh or resumed, runs one compiled program.
+            init_fn = make_init(*pieces, jax.jit(assemble, out_shardings=NamedSharding(mesh, P())))
+        else:
+            init_fn = jax.jit(jax.shard_map(make_init(init_network, init_envs, assemble), mesh=mesh,
+                                            in_specs=P(), out_specs=state_specs, check_vma=False))
         chunk_fn = jax.shard_map(run_chunk, mesh=mesh, in_specs=(state_specs,), out_specs=(state_specs, out_specs),
                                  check_vma=False)
 
@@ -315,7 +359,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         env_params=env_params,
         vector_env=venv,
         network=network,
-        init=jax.jit(init_fn),
+        init=init_fn,
         run_chunk=jax.jit(chunk_fn, donate_argnums=0),
         greedy_action=jax.jit(greedy_action),
         mesh=mesh,
