@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from train import checkpoint, distributed, metrics, plots
+from train import checkpoint, distributed, metrics
 from train.checkpoint import CheckpointError, atomic_write
 from train.config import Config, add_arguments, from_args
 
@@ -258,6 +258,8 @@ class RunRecord:
 
     def finish(self, trainer, params) -> list[tuple[str, Path]]:
         """Figures and the greedy-play GIF; the run's outputs as (label, path)."""
+        from train import plots  # matplotlib: 1.3 s of a start on a 2-core CPU, needed only here at the end
+
         paths, config = self.paths, self.config
         figures = plots.draw_figures(self.log.rows, paths.plots)
         outputs = [("config", paths.config), ("metrics (one row per episode)", paths.metrics)]
