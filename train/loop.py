@@ -92,7 +92,7 @@ class Trainer:
         return math.ceil(self.config.total_steps / self.agent_steps_per_chunk)
 
     def state_shardings(self, state):
-        """``NamedSharding`` of every leaf of ``state`` (e.g. a checkpoint being put back on devices).
+        """The sharding of every leaf of ``state`` (e.g. a checkpoint being put back on devices).
         On one device, each leaf is placed as a chunk returns it (a population's chunk is a plain
         ``jit``, one agent's a one-device ``shard_map`` that replicates): a state placed any other
         way would make the chunk compile a second program for it."""
