@@ -97,10 +97,11 @@ def draw_eval(rows: list[dict], directory: Path) -> Path:
 
 
 def draw_seeds(evals: dict[int, list[dict]], path: Path, title: str, target: float = 18.0) -> Path:
-    """One config's seeds: each seed's greedy mean score (thin), the mean over seeds (bold) and their
-    min..max range, against agent steps and against minutes, up to the last evaluation all seeds have
-    (a seed's evaluations fall at the same agent steps; its minutes are its own, so the minutes
-    panel puts the mean and range at the seeds' mean minutes)."""
+    """One config's seeds: each seed's greedy mean score to its last evaluation (thin), and the mean
+    over seeds (bold) and their min..max range up to the last evaluation all seeds have, against
+    agent steps and against minutes (a seed's evaluations fall at the same agent steps; its minutes
+    are its own, so the minutes panel puts the mean and range at the seeds' mean minutes). Seeds
+    stopped at different steps (at their first +18, say) keep their whole curves."""
     evals = {seed: rows for seed, rows in evals.items() if rows}
     if not evals:
         raise ValueError("no seed has an evaluation to draw")
@@ -109,9 +110,10 @@ def draw_seeds(evals: dict[int, list[dict]], path: Path, title: str, target: flo
            for k in ("agent_steps", "minutes", "mean_score")}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110, sharey=True)
     for ax, (key, label) in zip(axes, (("agent_steps", "agent steps (millions)"), ("minutes", "wall-clock minutes (compiles included)"))):
-        x = col[key] / (1e6 if key == "agent_steps" else 1.0)
-        for seed, xs, ys in zip(evals, x, col["mean_score"]):
-            ax.plot(xs, ys, linewidth=1, alpha=0.6, label=f"seed {seed}")
+        scale = 1e6 if key == "agent_steps" else 1.0
+        x = col[key] / scale
+        for seed, rows in evals.items():
+            ax.plot([r[key] / scale for r in rows], [r["mean_score"] for r in rows], linewidth=1, alpha=0.6, label=f"seed {seed}")
         centre = x.mean(axis=0)
         ax.fill_between(centre, col["mean_score"].min(axis=0), col["mean_score"].max(axis=0), color="black", alpha=0.12,
                         label="range over seeds")
