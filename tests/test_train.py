@@ -281,7 +281,7 @@ def test_the_bonus_fade_leaves_the_learner_the_points_alone():
     from train.config import Config
     from train.loop import learner_reward
 
-    config = Config(bonus_fade_start=1_000, bonus_fade_end=5_000)
+    config = Config(reward_aligned=0.15, reward_hit=30.0, bonus_fade_start=1_000, bonus_fade_end=5_000)  # the bonuses are off by default
     shaped, params = config.make_env()
     points_only, _ = Config(reward_aligned=0.0, reward_hit=0.0).make_env()
 
@@ -316,6 +316,7 @@ def test_the_bonus_fade_leaves_the_learner_the_points_alone():
     ({"bonus_fade_end": -1}, "invalid --bonus-fade-end -1: must be >= 0"),
     ({"bonus_fade_start": -5, "bonus_fade_end": 10}, "invalid --bonus-fade-start -5: must be >= 0"),
     ({"bonus_fade_end": 10, "env": "Pong-v5"}, "invalid --bonus-fade-end 10: fades PongDQN-v0's shaping bonuses"),
+    ({"bonus_fade_end": 10}, "invalid --bonus-fade-end 10: fades the aligned and hit bonuses, and --reward-aligned and --reward-hit are both 0"),
 ])
 def test_a_bad_bonus_fade_is_refused_by_name(flags, message):
     from train.config import Config

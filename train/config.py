@@ -46,19 +46,21 @@ class Config:
     gamma: float = _f(0.99, "discount")
     n_step: int = _f(3, "n-step returns (1 = plain DQN)")
     double_dqn: bool = _f(True, "Double DQN targets")
-    dueling: bool = _f(False, "dueling head")
+    dueling: bool = _f(True, "dueling head (Wang et al. 2016); false = the Nature DQN's single stream")
     target_update_every: int = _f(500, "updates between hard target-network copies")
     huber_delta: float = _f(1.0, "Huber loss threshold")
     reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
-    # Reward shaping (PongDQN-v0's RewardShaping). The paper's aligned bonus is +15 per step; summed
-    # over a ball's approach (~30 steps) it outweighs a point by ~6x, which makes an endless rally
-    # worth more than winning it. The default keeps it at 1/100 of the paper's. The hit bonus is the
-    # paper's, +30 a return: it teaches returning the ball early, but three returns outweigh a lost
-    # point, so long rallies pay even when lost (benchmarks/README.md, "Solving Pong").
+    # Reward shaping (PongDQN-v0's RewardShaping), off by default: the learner sees points only
+    # (+75 / -75, scaled to +-0.75). The paper's bonuses are flags (--reward-aligned 15 --reward-hit
+    # 30). Its aligned bonus, +15 per step, outweighs a point about 6x over a ball's approach (~30
+    # steps), so an endless rally pays more than winning it; the hit bonus, +30 a return, makes three
+    # returns outweigh a lost point. With the dueling head, points only reached greedy +18 on seeds
+    # 0, 1 and 2 (35.8, 39.5 and 54.0 minutes on a 2-vCPU Zen 5); with the bonuses (aligned 0.15, hit
+    # 30) no seed had by 44-49 minutes there (benchmarks/README.md, "Solving Pong").
     reward_point: float = _f(75.0, "shaped reward per point the agent scores (paper: +75)")
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
-    reward_aligned: float = _f(0.15, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
-    reward_hit: float = _f(30.0, "shaped reward per paddle hit (paper: +30)")
+    reward_aligned: float = _f(0.0, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
+    reward_hit: float = _f(0.0, "shaped reward per paddle hit (paper: +30)")
     bonus_fade_start: int = _f(0, "agent step at which the aligned and hit bonuses start to fall linearly to 0 (points and concessions keep their weight)")
     bonus_fade_end: int = _f(0, "agent step from which the aligned and hit bonuses are 0; 0 = the bonuses keep their weight all run")
     # Exploration
@@ -106,6 +108,9 @@ class Config:
                 bad("bonus_fade_end", f"must be >= --bonus-fade-start {self.bonus_fade_start} (or 0: no fade)")
             if self.env != "PongDQN-v0":
                 bad("bonus_fade_end", f"fades PongDQN-v0's shaping bonuses; --env {self.env} has none (use 0)")
+            if self.reward_aligned == 0 and self.reward_hit == 0:
+                bad("bonus_fade_end", "fades the aligned and hit bonuses, and --reward-aligned and --reward-hit are both 0 "
+                    "(set one, e.g. the paper's --reward-aligned 15 --reward-hit 30, or use 0: no fade)")
         if self.epsilon_schedule not in ("episode", "linear"):
             bad("epsilon_schedule", "must be 'episode' or 'linear'")
         if self.devices < 0:
