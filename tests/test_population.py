@@ -125,9 +125,11 @@ def test_the_agents_of_a_population_are_independent(alone_and_together):
     _, population, together = alone_and_together
     a, b = population.agent_outputs(together["out"], 0), population.agent_outputs(together["out"], 1)
     assert not np.array_equal(a["length"], b["length"]) or not np.array_equal(a["score"], b["score"])
-    pa = jax.tree_util.tree_leaves(population.agent_state(together["state"], 0).params)[0]
-    pb = jax.tree_util.tree_leaves(population.agent_state(together["state"], 1).params)[0]
-    assert np.abs(pa - pb).max() > 1e-3
+    # Over every leaf: the first in tree order may be a bias that starts at 0 for both (the dueling
+    # head's value bias, one number).
+    pa = jax.tree_util.tree_leaves(population.agent_state(together["state"], 0).params)
+    pb = jax.tree_util.tree_leaves(population.agent_state(together["state"], 1).params)
+    assert max(float(np.abs(x - y).max()) for x, y in zip(pa, pb)) > 1e-3
 
 
 @pytest.mark.parametrize("agents", [0, 2])

@@ -66,3 +66,32 @@ def test_seeds_cli_error_is_one_line_without_a_traceback(tmp_path):
                           env=subprocess_env(), capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2
     assert "missing is not a run directory" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_figure_draws_each_seed_to_its_last_evaluation_and_the_mean_over_the_shared_steps(tmp_path, monkeypatch):
+    """Runs stopped at their first +18 end at different steps: each seed's curve keeps its later
+    evaluations, and only the mean and range stop at the last step every seed has."""
+    from matplotlib.axes import Axes
+
+    from train import plots
+
+    drawn = []
+    plot = Axes.plot
+
+    def record(self, *args, **kwargs):
+        drawn.append((kwargs.get("label"), list(args[0]), list(args[1])))
+        return plot(self, *args, **kwargs)
+
+    monkeypatch.setattr(Axes, "plot", record)
+    short = [{"agent_steps": 50_000 * (i + 1), "minutes": 3.0 * (i + 1), "mean_score": s} for i, s in enumerate([-21.0, 19.0])]
+    long = [{"agent_steps": 50_000 * (i + 1), "minutes": 3.5 * (i + 1), "mean_score": s} for i, s in enumerate([-21.0, 5.0, 18.5])]
+    plots.draw_seeds({0: short, 2: long}, tmp_path / "seeds.png", "two seeds")
+    by_label = {}
+    for label, xs, ys in drawn:
+        by_label.setdefault(label, []).append((xs, ys))
+    assert by_label["seed 2"][0] == ([0.05, 0.1, 0.15], [-21.0, 5.0, 18.5])  # to its own last evaluation
+    assert by_label["seed 2"][1] == ([3.5, 7.0, 10.5], [-21.0, 5.0, 18.5])  # and in minutes
+    assert by_label["seed 0"][0] == ([0.05, 0.1], [-21.0, 19.0])
+    mean_steps, mean_scores = by_label["mean of 2 seeds"][0]
+    assert list(mean_steps) == [0.05, 0.1] and list(mean_scores) == [-21.0, 12.0]  # over the shared steps
+    assert (tmp_path / "seeds.png").stat().st_size > 1000
