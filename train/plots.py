@@ -111,10 +111,9 @@ def draw_seeds(evals: dict[int, list[dict]], path: Path, title: str, target: flo
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110, sharey=True)
     for ax, (key, label) in zip(axes, (("agent_steps", "agent steps (millions)"), ("minutes", "wall-clock minutes (compiles included)"))):
         scale = 1e6 if key == "agent_steps" else 1.0
-        x = col[key] / scale
         for seed, rows in evals.items():
             ax.plot([r[key] / scale for r in rows], [r["mean_score"] for r in rows], linewidth=1, alpha=0.6, label=f"seed {seed}")
-        centre = x.mean(axis=0)
+        centre = (col[key] / scale).mean(axis=0)  # over the steps all seeds have
         ax.fill_between(centre, col["mean_score"].min(axis=0), col["mean_score"].max(axis=0), color="black", alpha=0.12,
                         label="range over seeds")
         ax.plot(centre, col["mean_score"].mean(axis=0), "o-", color="black", linewidth=2, label=f"mean of {len(evals)} seeds")
