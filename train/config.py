@@ -48,6 +48,7 @@ class Config:
     double_dqn: bool = _f(True, "Double DQN targets")
     dueling: bool = _f(True, "dueling head (Wang et al. 2016); false = the Nature DQN's single stream")
     target_update_every: int = _f(500, "updates between hard target-network copies")
+    ema_decay: float = _f(0.0, "keeps an exponential moving average of the online parameters, ema <- decay*ema + (1-decay)*params after every update, for evaluation only (the learner never reads it); every greedy evaluation also plays it (eval_ema.csv) and checkpoints/ema.npz holds it; 0 = none")
     huber_delta: float = _f(1.0, "Huber loss threshold")
     reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
     # Reward shaping (PongDQN-v0's RewardShaping), off by default: the learner sees points only
@@ -86,6 +87,8 @@ class Config:
         for name in ("learning_starts", "epsilon_decay_steps", "gif_frames", "max_num_frames_per_episode", "eval_every"):
             if getattr(self, name) < 0:
                 bad(name, "must be >= 0")
+        if not 0 <= self.ema_decay < 1:
+            bad("ema_decay", "must be in [0, 1) (0 = no moving average)")
         if not 0 < self.gamma <= 1:
             bad("gamma", "must be in (0, 1]")
         for name in ("epsilon_start", "epsilon_min", "epsilon_decay", "repeat_action_probability"):

@@ -32,8 +32,9 @@ def parse_args(argv=None):
     p.add_argument("--epsilon", type=float, nargs="+", default=[0.0],
                    help="exploration rate(s) during evaluation, each reported on its own (default 0: greedy)")
     p.add_argument("--repeat-action-probability", type=float, default=0.0, help="ALE sticky actions (--backend ale)")
-    p.add_argument("--checkpoint", choices=("params", "best"), default="params",
-                   help="which parameters of a run directory: the last ('params') or the best greedy evaluation during training ('best')")
+    p.add_argument("--checkpoint", choices=("params", "best", "ema"), default="params",
+                   help="which parameters of a run directory: the last ('params'), the best greedy evaluation during "
+                        "training ('best'), or the last moving average of the parameters ('ema', a run with --ema-decay)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
@@ -58,7 +59,8 @@ def _locate(target: Path, which: str) -> tuple[Path, Path]:
     if not config.is_file():
         raise CheckpointError(f"no config.json for {target} (looked at {config})")
     if not ckpt.is_file():
-        raise CheckpointError(f"checkpoint {ckpt} does not exist")
+        hint = " (only a run trained with --ema-decay writes one, at each checkpoint)" if which == "ema" and target.is_dir() else ""
+        raise CheckpointError(f"checkpoint {ckpt} does not exist{hint}")
     return ckpt, config
 
 

@@ -63,6 +63,9 @@ class TrainState:
     vector_steps: jax.Array  # int32
     updates: jax.Array  # int32
     episodes: jax.Array  # int32 finished episodes
+    # The moving average of ``params`` (``--ema-decay``) that evaluations also play; None without one,
+    # so a run without it keeps the state, and the checkpoint, it always had.
+    ema_params: object = None
 
 
 def _zero_acc(n):
@@ -200,6 +203,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
             vector_steps=jnp.int32(0),
             updates=jnp.int32(0),
             episodes=jnp.int32(0),
+            ema_params=params if config.ema_decay else None,
         )
 
     def make_init(network_piece, envs_piece, assemble_piece):
@@ -248,12 +252,14 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         return state, (q_best, info, batch, finished, ready_to_update(state))
 
     def learn(learner, batch):
-        params, target_params, opt_state, updates = learner
+        params, target_params, opt_state, updates, ema_params = learner
         params, opt_state, loss, _ = update(params, target_params, opt_state, batch)
         updates = updates + 1
         copy = updates % config.target_update_every == 0
         target_params = jax.tree_util.tree_map(lambda p, t: jnp.where(copy, p, t), params, target_params)
-        return (params, target_params, opt_state, updates), loss
+        if config.ema_decay:
+            ema_params = optax.incremental_update(params, ema_params, 1.0 - config.ema_decay)
+        return (params, target_params, opt_state, updates, ema_params), loss
 
     def record(state: TrainState, q_best, info, loss, updated, finished):
         """One agent's episode statistics after the step; epsilon and counters move on."""
@@ -298,11 +304,12 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
 
     def step(state: TrainState, _):
         state, (q_best, info, batch, finished, ready) = each(act)(state)
-        learner = (state.params, state.target_params, state.opt_state, state.updates)
+        learner = (state.params, state.target_params, state.opt_state, state.updates, state.ema_params)
         no_loss = jnp.full(ready.shape, jnp.nan, jnp.float32)
         learner, loss = jax.lax.cond(anyone(ready), each(learn), lambda l, b: (l, no_loss), learner, batch)
-        params, target_params, opt_state, updates = learner
-        state = state.replace(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
+        params, target_params, opt_state, updates, ema_params = learner
+        state = state.replace(params=params, target_params=target_params, opt_state=opt_state, updates=updates,
+                              ema_params=ema_params)
         state, out = each(record)(state, q_best, info, loss, ready, finished)
         out["probe_q"] = jax.lax.cond(
             anyone(finished > 0),
@@ -323,7 +330,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
                                        dones=steps_env_axis, firsts=steps_env_axis, count=P())
     state_specs = TrainState(params=P(), target_params=P(), opt_state=P(), env_state=venv.state_spec(env_axis), obs=env_axis,
                              first=env_axis, buffer=buffer_specs, acc=env_axis, probe_obs=P(), epsilon=P(), rng=P(),
-                             vector_steps=P(), updates=P(), episodes=P())
+                             vector_steps=P(), updates=P(), episodes=P(), ema_params=P() if config.ema_decay else None)
     per_env = {k: steps_env_axis for k in ("done", "total_reward", "score", "length", "mean_q", "max_q", "loss", "epsilon")}
     out_specs = per_env | {"probe_q": P(), "nan_loss": P()}
     pieces = (jax.jit(init_network), jax.jit(init_envs))

@@ -59,18 +59,20 @@ class Paths:
     config: Path
     metrics: Path
     evals: Path
+    ema_evals: Path
     snapshots: Path
     plots: Path
     latest: Path
     best: Path
     params: Path
+    ema: Path
 
     @classmethod
     def of(cls, root: Path) -> "Paths":
         ckpt = root / "checkpoints"
         return cls(root=root, config=root / "config.json", metrics=root / "metrics.csv", evals=root / "eval.csv",
-                   snapshots=root / "q_snapshots", plots=root / "plots", latest=ckpt / "latest.npz",
-                   best=ckpt / "best.npz", params=ckpt / "params.npz")
+                   ema_evals=root / "eval_ema.csv", snapshots=root / "q_snapshots", plots=root / "plots",
+                   latest=ckpt / "latest.npz", best=ckpt / "best.npz", params=ckpt / "params.npz", ema=ckpt / "ema.npz")
 
 
 POPULATION_FILE = "population.json"  # in a population's directory: {"seeds": [...]}, one run directory per seed
@@ -164,6 +166,8 @@ def _commit_checkpoints(runs: list[Paths], states: list, metas: list[dict]):
         os.replace(_next(paths), paths.latest)
     for paths, state, meta in zip(runs, states, metas):
         checkpoint.save(paths.params, {"params": state.params}, meta)
+        if state.ema_params is not None:
+            checkpoint.save(paths.ema, {"params": state.ema_params}, meta)
 
 
 def _next(paths: Paths) -> Path:
@@ -208,6 +212,16 @@ def evaluation_due(done_steps: int, last_eval: int, eval_every: int, target: int
     return done_steps - last_eval >= eval_every or done_steps >= target
 
 
+def _evaluation_row(done_steps: int, minutes: float, scores, finished) -> dict:
+    """An ``eval.csv`` row: the finished games' scores (games still running have none)."""
+    scores = scores[finished]
+    return {"agent_steps": done_steps, "minutes": minutes, "episodes": int(finished.sum()),
+            "mean_score": float(scores.mean()) if scores.size else math.nan,
+            "std_score": float(scores.std()) if scores.size else math.nan,
+            "min_score": float(scores.min()) if scores.size else math.nan,
+            "max_score": float(scores.max()) if scores.size else math.nan}
+
+
 class RunRecord:
     """One run directory's records as the run goes: episode metrics, Q snapshots, greedy
     evaluations and the best parameters. A population keeps one per agent."""
@@ -218,6 +232,11 @@ class RunRecord:
         self.evals = metrics.MetricsFile(paths.evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS, writable=writer)
         self.log.truncate(meta["episodes"] if meta else 0)
         self.evals.truncate(meta.get("evaluations", 0) if meta else 0)
+        self.ema_evals = None
+        if config.ema_decay:
+            self.ema_evals = metrics.MetricsFile(paths.ema_evals, metrics.EVAL_COLUMNS, metrics.EVAL_INT_COLUMNS,
+                                                 writable=writer)
+            self.ema_evals.truncate(meta.get("evaluations", 0) if meta else 0)
         if meta and writer:
             metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
         self.best_score = meta["best_score"] if meta else -math.inf
@@ -238,19 +257,20 @@ class RunRecord:
         return int(self.evals.rows[-1]["agent_steps"]) if self.evals.rows else 0
 
     def add_evaluation(self, done_steps: int, minutes: float, params, scores, finished, say):
-        scores = scores[finished]
-        row = {"agent_steps": done_steps, "minutes": minutes, "episodes": int(finished.sum()),
-               "mean_score": float(scores.mean()) if scores.size else math.nan,
-               "std_score": float(scores.std()) if scores.size else math.nan,
-               "min_score": float(scores.min()) if scores.size else math.nan,
-               "max_score": float(scores.max()) if scores.size else math.nan}
+        row = _evaluation_row(done_steps, minutes, scores, finished)
         self.evals.append([row])
         say(f"greedy mean score {row['mean_score']:+.2f} ± {row['std_score']:.2f} over {row['episodes']} episodes")
-        if scores.size and row["mean_score"] > self.best_score:
+        if row["episodes"] and row["mean_score"] > self.best_score:
             self.best_score = row["mean_score"]
             if self.writer:
                 checkpoint.save(self.paths.best, {"params": params},
                                 {"agent_steps": done_steps, "episodes": self.episodes, "eval_mean_score": self.best_score})
+
+    def add_ema_evaluation(self, done_steps: int, minutes: float, scores, finished, say):
+        """The same games played by the moving average of the parameters (``eval_ema.csv``)."""
+        row = _evaluation_row(done_steps, minutes, scores, finished)
+        self.ema_evals.append([row])
+        say(f"EMA greedy mean score {row['mean_score']:+.2f} ± {row['std_score']:.2f} over {row['episodes']} episodes")
 
     def meta(self, done_steps: int, seconds: float) -> dict:
         return {"agent_steps": done_steps, "episodes": self.episodes, "best_score": self.best_score,
@@ -266,10 +286,14 @@ class RunRecord:
         if self.evals.rows:
             figures.append(plots.draw_eval(self.evals.rows, paths.plots))
             outputs.append(("greedy evaluations", paths.evals))
+        if self.ema_evals is not None and self.ema_evals.rows:
+            outputs.append(("greedy evaluations of the EMA parameters", paths.ema_evals))
         outputs += [("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
                     ("parameters", paths.params)]
         if paths.best.exists():
             outputs.append(("best parameters (greedy evaluation)", paths.best))
+        if paths.ema.exists():
+            outputs.append(("EMA of the parameters (--ema-decay)", paths.ema))
         outputs += [("figure", p) for p in figures]
         if config.gif_frames > 0:
             from train.play import record_game
@@ -406,6 +430,9 @@ def run(args) -> int:
                 minutes = (time.perf_counter() - started) / 60
                 prefix = f"eval at step {done_steps:,} ({minutes:.1f} min)" + (f", seed {record.config.seed}" if population else "")
                 record.add_evaluation(done_steps, minutes, params, scores, finished, lambda m: say(f"{prefix}: {m}"))
+                if record.ema_evals is not None:  # the same games (same seed), played by the average
+                    scores, finished, _ = player(_local_copy(agent(state.ema_params, k)), record.config.seed + EVAL_SEED_OFFSET)
+                    record.add_ema_evaluation(done_steps, minutes, scores, finished, lambda m: say(f"{prefix}: {m}"))
         if done_steps - last_checkpoint >= config.checkpoint_every or done_steps >= target:
             seconds_so_far = time.perf_counter() - started
             host = distributed.to_host(state)  # every process joins the gather; one writes
