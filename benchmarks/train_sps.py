@@ -9,7 +9,7 @@ env steps as in CleanRL's ``train_frequency=4`` counted in vector steps, 1 per 3
 (Nature CNN, Double DQN targets, Huber, Adam, clip 10: ``update_step.make_torch_dqn`` for torch).
 
 jaxpong: ``make_train(Config(num_envs=8, chunk_steps=C, buffer_size=B, learning_starts=0,
-train_every=T))``; ``init``; two warm-up ``run_chunk`` calls (the first compiles; their times are
+train_every=T, dueling=False))``, the Nature network as on the torch side; ``init``; two warm-up ``run_chunk`` calls (the first compiles; their times are
 printed), then timed calls with ``jax.block_until_ready``. The updates actually made are counted
 from ``state.updates``.
 
@@ -32,7 +32,10 @@ both sides alike; steps/s is the median over rounds, the ratio the median of per
 Extra rows (``--no-breakdown`` drops them) time both sides without updates (acting + env + buffer
 only) to show what bounds the numbers; ``jaxpong patch-conv`` (``--no-before`` drops it) is the same
 trainer with the network it had before ShiftConv (``PatchConv`` layers, ``update_step.LAYER_MIXES``)
-patched in for ``NatureQNetwork``: the change measured end to end.
+patched in for ``NatureQNetwork``: the change measured end to end. ``jaxpong dueling`` is the
+trainer's default network (the dueling head: two 3136x512 streams where the Nature network has one),
+and ``jaxpong dueling ema`` (``--ema-decay 0`` drops it) the same keeping a moving average of its
+parameters after every update (``Config.ema_decay``): what the average costs a default run.
 
     PYTHONPATH=. python benchmarks/train_sps.py                     # train_every 4 and 1
     PYTHONPATH=. python benchmarks/train_sps.py --quick             # smoke run
@@ -65,6 +68,8 @@ def parse_args(argv=None):
     p.add_argument("--no-breakdown", action="store_true", help="skip the no-update rows")
     p.add_argument("--no-before", action="store_true", help="skip the 'jaxpong patch-conv' row (the trainer with "
                    "its network before ShiftConv: PatchConv layers)")
+    p.add_argument("--ema-decay", type=float, default=0.9998, help="adds a 'jaxpong dueling ema' row: the trainer with "
+                   "--ema-decay (a moving average of the parameters after every update); 0 skips it")
     p.add_argument("--quick", action="store_true", help="smoke run")
     args = p.parse_args(argv)
     if args.torch_threads is None:
@@ -97,12 +102,14 @@ GAMMA = 0.99
 
 
 class JaxpongVariant:
-    def __init__(self, name, num_envs, train_every, chunk_steps, buffer_size, learning_starts=0, network=None):
+    def __init__(self, name, num_envs, train_every, chunk_steps, buffer_size, learning_starts=0, network=None,
+                 dueling=False, ema_decay=0.0):
         """``network``: a replacement for ``train.network.NatureQNetwork`` (same constructor), patched
         into ``train.loop`` while the trainer is built (to measure a proposed network end to end)."""
         self.name = name
         self.config = Config(num_envs=num_envs, chunk_steps=chunk_steps, buffer_size=buffer_size,
-                             learning_starts=learning_starts, train_every=train_every, gif_frames=0)
+                             learning_starts=learning_starts, train_every=train_every, gif_frames=0,
+                             dueling=dueling, ema_decay=ema_decay)
         original = train_loop.NatureQNetwork
         try:
             if network is not None:
@@ -251,6 +258,14 @@ def run_setting(args, train_every, envs, num_actions):
         v = JaxpongVariant("jaxpong patch-conv", args.num_envs, train_every, chunk_steps, args.buffer_size,
                            network=functools.partial(NatureQNetwork, convs=LAYER_MIXES["patch"]))
         print(f"  jaxpong patch-conv: {v.describe_warmup()}", flush=True)
+        variants.append(v)
+    v = JaxpongVariant("jaxpong dueling", args.num_envs, train_every, chunk_steps, args.buffer_size, dueling=True)
+    print(f"  jaxpong dueling: {v.describe_warmup()}", flush=True)
+    variants.append(v)
+    if args.ema_decay:
+        v = JaxpongVariant("jaxpong dueling ema", args.num_envs, train_every, chunk_steps, args.buffer_size,
+                           dueling=True, ema_decay=args.ema_decay)
+        print(f"  jaxpong dueling ema (--ema-decay {args.ema_decay}): {v.describe_warmup()}", flush=True)
         variants.append(v)
     if not args.no_breakdown:
         v = JaxpongVariant("jaxpong no-update", args.num_envs, train_every, chunk_steps, args.buffer_size,
