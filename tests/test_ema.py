@@ -13,6 +13,11 @@ from tiny_runs import TINY, read_csv, train
 EMA = ["--ema-decay", "0.9"]
 
 
+def _scores(path):
+    """An evaluation file's rows without their wall-clock minutes (which differ between runs)."""
+    return [{k: v for k, v in r.items() if k != "minutes"} for r in read_csv(path)]
+
+
 def _leaves(path):
     with np.load(path) as saved:
         return {k: saved[k] for k in saved.files if k != "__meta__"}
@@ -68,10 +73,7 @@ def test_the_average_leaves_the_training_run_unchanged(runs):
     root, _ = runs
     assert (root / "ema" / "metrics.csv").read_text() == (root / "plain" / "metrics.csv").read_text()
 
-    def scores(path):
-        return [{k: v for k, v in r.items() if k != "minutes"} for r in read_csv(path)]
-
-    assert scores(root / "ema" / "eval.csv") == scores(root / "plain" / "eval.csv")
+    assert _scores(root / "ema" / "eval.csv") == _scores(root / "plain" / "eval.csv")
     plain, ema = _leaves(root / "plain" / "checkpoints" / "params.npz"), _leaves(root / "ema" / "checkpoints" / "params.npz")
     assert plain.keys() == ema.keys()
     for name in plain:
@@ -101,10 +103,7 @@ def test_a_resumed_run_keeps_the_uninterrupted_average(runs):
     for name in whole:
         np.testing.assert_array_equal(resumed[name], whole[name], err_msg=name)
 
-    def scores(path):
-        return [{k: v for k, v in r.items() if k != "minutes"} for r in read_csv(path)]
-
-    assert scores(root / "resumed" / "eval_ema.csv") == scores(root / "ema" / "eval_ema.csv")
+    assert _scores(root / "resumed" / "eval_ema.csv") == _scores(root / "ema" / "eval_ema.csv")
 
 
 def test_evaluate_plays_the_average_and_names_a_run_without_one(runs):
