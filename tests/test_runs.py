@@ -1,5 +1,9 @@
 """Whole ``train.run`` runs, tiny: artifacts, resume, kills, NaN, bad input, broken files,
-``train.evaluate`` and the notebook on the run's outputs."""
+``train.evaluate`` and the notebook on the run's outputs; and ``--ema-decay``, a moving average of
+the parameters kept beside the learner for evaluation only, which must follow its definition, leave
+the run it rides on unchanged bit for bit, be evaluated and saved beside the online parameters, and
+survive a kill and a resume. The runs share this module's two fixtures, a run without and a run
+with the average, because each tiny run is a minute of the suite on a 2-core CPU."""
 
 import json
 import os
@@ -8,10 +12,13 @@ import subprocess
 import sys
 import time
 
+import jax
 import numpy as np
 import pytest
 
 from tiny_runs import ROOT, TINY, read_csv as _csv, subprocess_env as _env, train as _train
+
+EMA = ["--ema-decay", "0.9"]
 
 
 @pytest.fixture(scope="module")
@@ -19,6 +26,24 @@ def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "full"
     proc = _train(*TINY, "--total-steps", "768", "--out", str(out))
     return out, proc
+
+
+@pytest.fixture(scope="module")
+def ema_run(tmp_path_factory):
+    """The same tiny run with the moving average."""
+    out = tmp_path_factory.mktemp("runs") / "ema"
+    proc = _train(*TINY, *EMA, "--total-steps", "768", "--out", str(out))
+    return out, proc
+
+
+def _scores(path):
+    """An evaluation file's rows without their wall-clock minutes (which differ between runs)."""
+    return [{k: v for k, v in r.items() if k != "minutes"} for r in _csv(path)]
+
+
+def _leaves(path):
+    with np.load(path) as saved:
+        return {k: saved[k] for k in saved.files if k != "__meta__"}
 
 
 def test_a_tiny_run_leaves_every_artifact(full_run):
@@ -58,12 +83,13 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
     assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
 
 
-def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(full_run, tmp_path):
-    """Killed at a random point after a checkpoint, resumed, the run must equal the fixture's
-    uninterrupted one (also the determinism test: two runs of one seed are compared)."""
-    out, _ = full_run
+def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(ema_run, tmp_path):
+    """Killed at a random point after a checkpoint, resumed, the run must equal the uninterrupted
+    one, its moving average included (also the determinism test: two runs of one seed are
+    compared; that the average leaves the run as it is without one is tested below)."""
+    out, _ = ema_run
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "train.run", "--no-progress", *TINY, "--total-steps", "100000",
+    proc = subprocess.Popen([sys.executable, "-m", "train.run", "--no-progress", *TINY, *EMA, "--total-steps", "100000",
                              "--out", str(killed)], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     latest = killed / "checkpoints" / "latest.npz"
@@ -82,18 +108,16 @@ def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(full_run, tmp_path):
     resumed = _train("--resume", str(killed), "--total-steps", "768")
     assert f"resumed at step {meta['agent_steps']}" in resumed.stderr
     assert (killed / "metrics.csv").read_text() == (out / "metrics.csv").read_text()
-
-    def scores(path):  # every column but the wall clock
-        return [{k: v for k, v in r.items() if k != "minutes"} for r in _csv(path / "eval.csv")]
-
-    assert scores(killed) == scores(out)  # evaluations every 256 steps; none written twice
+    for name in ("eval.csv", "eval_ema.csv"):  # evaluations every 256 steps; none written twice
+        assert _scores(killed / name) == _scores(out / name), name
     from train.metrics import load_q_snapshots
 
     np.testing.assert_array_equal(load_q_snapshots(killed / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])
-    with np.load(killed / "checkpoints" / "params.npz") as a, np.load(out / "checkpoints" / "params.npz") as b:
-        for name in a.files:
-            if name != "__meta__":
-                np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    for file in ("params.npz", "ema.npz"):
+        whole, again = _leaves(out / "checkpoints" / file), _leaves(killed / "checkpoints" / file)
+        assert whole.keys() == again.keys()
+        for name in whole:
+            np.testing.assert_array_equal(again[name], whole[name], err_msg=f"{file} {name}")
 
 
 def test_a_resumed_run_evaluates_at_the_uninterrupted_run_s_steps(tmp_path):
@@ -149,6 +173,9 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(
         (["--gamma", "1.5"], "invalid --gamma 1.5"),
         (["--lr-decay-start", "500", "--lr-decay-end", "100"], "invalid --lr-decay-end 100: must be >= --lr-decay-start 500"),
         (["--resume", "/nonexistent/run"], "no config.json"),
+        (["--ema-decay", "1"], "invalid --ema-decay 1.0: must be in [0, 1)"),
+        (["--ema-decay", "-0.1"], "invalid --ema-decay -0.1: must be in [0, 1)"),
+        (["--ema-decay", "1.5"], "invalid --ema-decay 1.5: must be in [0, 1)"),
     ],
 )
 def test_bad_input_gives_one_clear_line(args, message, tmp_path):
@@ -240,3 +267,80 @@ def test_analysis_notebook_runs_on_a_tiny_run(full_run, monkeypatch):
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert "episodes" in text and "Q snapshots:" in text
     assert any(o.get("output_type") == "display_data" for c in nb.cells for o in c.get("outputs", []))
+
+
+def test_the_average_leaves_the_training_run_unchanged(full_run, ema_run):
+    (plain, _), (ema, _) = full_run, ema_run
+    assert (ema / "metrics.csv").read_text() == (plain / "metrics.csv").read_text()
+    assert _scores(ema / "eval.csv") == _scores(plain / "eval.csv")
+    without, with_average = _leaves(plain / "checkpoints" / "params.npz"), _leaves(ema / "checkpoints" / "params.npz")
+    assert without.keys() == with_average.keys()
+    for name in without:
+        np.testing.assert_array_equal(with_average[name], without[name], err_msg=name)
+    assert not (plain / "checkpoints" / "ema.npz").exists() and not (plain / "eval_ema.csv").exists()
+    with np.load(plain / "checkpoints" / "latest.npz") as a, np.load(ema / "checkpoints" / "latest.npz") as b:
+        # no average, no extra state; with one, the average resumes from the checkpoint
+        assert not [k for k in a.files if k.startswith(".ema_params")]
+        assert sorted(k for k in b.files if not k.startswith(".ema_params")) == sorted(a.files)
+        assert len([k for k in b.files if k.startswith(".ema_params")]) == len([k for k in a.files if k.startswith(".params")])
+
+
+def test_the_average_is_evaluated_and_saved_beside_the_parameters(ema_run):
+    out, proc = ema_run
+    rows = _csv(out / "eval_ema.csv")
+    assert [int(r["agent_steps"]) for r in rows] == [256, 512, 768]
+    for r in rows:
+        assert int(r["episodes"]) == 2 and -21 <= float(r["min_score"]) <= float(r["max_score"]) <= 21
+    average, online = _leaves(out / "checkpoints" / "ema.npz"), _leaves(out / "checkpoints" / "params.npz")
+    assert average.keys() == online.keys()
+    assert any(not np.array_equal(average[k], online[k]) for k in average)  # 320 updates, decay 0.9: it lags
+    for name in average:  # a convex combination of finite parameters
+        assert np.isfinite(average[name]).all(), name
+    assert str(out / "checkpoints" / "ema.npz") in proc.stdout
+    assert str(out / "eval_ema.csv") in proc.stdout
+
+
+def test_the_average_after_one_update_is_decay_old_plus_rest_new(ema_run):
+    """One chunk from the EMA run's initial state moved one vector step on: its 64 vector steps end
+    at vector step 64, the first with 128 agent steps (learning starts) behind it, so the chunk
+    makes exactly one update, and the average must then be d * initial + (1 - d) * updated, leaf
+    by leaf. The config is the run's own, so this process loads the programs that run compiled (the
+    persistent cache) instead of compiling them again."""
+    from train import distributed
+    from train.config import from_args
+    from train.loop import make_train
+    from train.run import parse_args
+
+    config = from_args(parse_args([*TINY, *EMA, "--total-steps", "768"]))
+    decay = config.ema_decay
+    trainer = make_train(config)
+    state = jax.tree_util.tree_map(np.array, trainer.init(jax.random.PRNGKey(config.seed)))
+    state = state.replace(vector_steps=np.array(1, state.vector_steps.dtype))
+    initial = jax.tree_util.tree_leaves(state.params)
+    for p0, ema in zip(initial, jax.tree_util.tree_leaves(state.ema_params), strict=True):
+        np.testing.assert_array_equal(ema, p0)  # the average starts at the initial parameters
+    state, _ = trainer.run_chunk(distributed.to_devices(state, trainer.state_shardings(state)))
+    assert int(state.updates) == 1
+    moved = 0
+    for p0, p1, ema in zip(initial, jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(state.ema_params),
+                           strict=True):
+        p1 = np.asarray(p1)
+        np.testing.assert_allclose(np.asarray(ema), decay * p0 + (1 - decay) * p1, rtol=1e-6, atol=1e-7)
+        moved += int(np.any(p0 != p1))
+    assert moved > 0, "the update changed no parameter: the test would not see a wrong average"
+
+
+def test_evaluate_plays_the_average_and_names_a_run_without_one(full_run, ema_run):
+    (plain, _), (ema, _) = full_run, ema_run
+
+    def evaluate(run):
+        return subprocess.run([sys.executable, "-m", "train.evaluate", str(run), "--checkpoint", "ema", "--episodes", "2"],
+                              cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+
+    played = evaluate(ema)
+    assert played.returncode == 0, played.stderr
+    assert "over 2 episodes" in played.stdout
+    missing = evaluate(plain)
+    assert missing.returncode == 2
+    assert f"checkpoint {plain / 'checkpoints' / 'ema.npz'} does not exist" in missing.stderr
+    assert "--ema-decay" in missing.stderr and "Traceback" not in missing.stderr
