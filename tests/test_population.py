@@ -3,6 +3,7 @@
 a population's run directories must be ordinary run directories; a kill mid-checkpoint must leave
 every agent at one step."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -130,6 +131,27 @@ def test_the_agents_of_a_population_are_independent(alone_and_together):
     pa = jax.tree_util.tree_leaves(population.agent_state(together["state"], 0).params)
     pb = jax.tree_util.tree_leaves(population.agent_state(together["state"], 1).params)
     assert max(float(np.abs(x - y).max()) for x, y in zip(pa, pb)) > 1e-3
+
+
+def test_train_runs_init_and_every_chunk_in_one_call_as_they_run_one_by_one(alone_and_together):
+    """``Trainer.train(rng)``, PureJaxRL's jittable ``train``: ``init`` and ``num_chunks()`` chunks
+    in one ``lax.scan``, compiled as one program, must be the run that ``init`` and ``run_chunk``
+    called one by one make (the fixture's one-agent run of seed 3, 3 chunks)."""
+    from train.loop import make_train
+
+    alone, _, _ = alone_and_together
+    config = dataclasses.replace(RANDOM_ACTING, total_steps=CHUNKS * RANDOM_ACTING.chunk_steps * RANDOM_ACTING.num_envs)
+    trainer = make_train(config)
+    assert trainer.num_chunks() == CHUNKS
+    state, out = _host(jax.jit(trainer.train)(jax.random.PRNGKey(3)))
+    mine = alone[3]
+    assert int(state.updates) == int(mine["state"].updates) == 128
+    assert out.keys() == mine["out"].keys()
+    for key, stacked in out.items():  # (chunks, steps, ...) against the chunks' outputs end to end
+        np.testing.assert_array_equal(stacked.reshape(-1, *stacked.shape[2:]), mine["out"][key], err_msg=key)
+    names = [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_leaves_with_path(state)]
+    for name, a, b in zip(names, jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(mine["state"]), strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)  # envs, replay, parameters, optimizer, counters
 
 
 @pytest.mark.parametrize("agents", [0, 2])
