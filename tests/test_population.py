@@ -149,9 +149,8 @@ def test_train_runs_init_and_every_chunk_in_one_call_as_they_run_one_by_one(alon
     assert out.keys() == mine["out"].keys()
     for key, stacked in out.items():  # (chunks, steps, ...) against the chunks' outputs end to end
         np.testing.assert_array_equal(stacked.reshape(-1, *stacked.shape[2:]), mine["out"][key], err_msg=key)
-    names = [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_leaves_with_path(state)]
-    for name, a, b in zip(names, jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(mine["state"]), strict=True):
-        np.testing.assert_array_equal(a, b, err_msg=name)  # envs, replay, parameters, optimizer, counters
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(state), jax.tree_util.tree_leaves(mine["state"]), strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=jax.tree_util.keystr(path))  # envs, replay, parameters, optimizer
 
 
 @pytest.mark.parametrize("agents", [0, 2])

@@ -46,6 +46,14 @@ def _leaves(path):
         return {k: saved[k] for k in saved.files if k != "__meta__"}
 
 
+def _assert_same_leaves(expected, actual):
+    """Two checkpoint files hold the same leaves, bit for bit."""
+    want, got = _leaves(expected), _leaves(actual)
+    assert got.keys() == want.keys(), actual
+    for name in want:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=f"{actual} {name}")
+
+
 def test_a_tiny_run_leaves_every_artifact(full_run):
     out, proc = full_run
     config = json.loads((out / "config.json").read_text())
@@ -114,10 +122,7 @@ def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(ema_run, tmp_path):
 
     np.testing.assert_array_equal(load_q_snapshots(killed / "q_snapshots")[1], load_q_snapshots(out / "q_snapshots")[1])
     for file in ("params.npz", "ema.npz"):
-        whole, again = _leaves(out / "checkpoints" / file), _leaves(killed / "checkpoints" / file)
-        assert whole.keys() == again.keys()
-        for name in whole:
-            np.testing.assert_array_equal(again[name], whole[name], err_msg=f"{file} {name}")
+        _assert_same_leaves(out / "checkpoints" / file, killed / "checkpoints" / file)
 
 
 def test_a_resumed_run_evaluates_at_the_uninterrupted_run_s_steps(tmp_path):
@@ -273,16 +278,14 @@ def test_the_average_leaves_the_training_run_unchanged(full_run, ema_run):
     (plain, _), (ema, _) = full_run, ema_run
     assert (ema / "metrics.csv").read_text() == (plain / "metrics.csv").read_text()
     assert _scores(ema / "eval.csv") == _scores(plain / "eval.csv")
-    without, with_average = _leaves(plain / "checkpoints" / "params.npz"), _leaves(ema / "checkpoints" / "params.npz")
-    assert without.keys() == with_average.keys()
-    for name in without:
-        np.testing.assert_array_equal(with_average[name], without[name], err_msg=name)
+    _assert_same_leaves(plain / "checkpoints" / "params.npz", ema / "checkpoints" / "params.npz")
     assert not (plain / "checkpoints" / "ema.npz").exists() and not (plain / "eval_ema.csv").exists()
     with np.load(plain / "checkpoints" / "latest.npz") as a, np.load(ema / "checkpoints" / "latest.npz") as b:
-        # no average, no extra state; with one, the average resumes from the checkpoint
+        # no average, no extra state; with one, one more leaf per parameter, which a resume restores
+        averaged = [k for k in b.files if k.startswith(".ema_params")]
         assert not [k for k in a.files if k.startswith(".ema_params")]
-        assert sorted(k for k in b.files if not k.startswith(".ema_params")) == sorted(a.files)
-        assert len([k for k in b.files if k.startswith(".ema_params")]) == len([k for k in a.files if k.startswith(".params")])
+        assert sorted(set(b.files) - set(averaged)) == sorted(a.files)
+        assert len(averaged) == len([k for k in a.files if k.startswith(".params")])
 
 
 def test_the_average_is_evaluated_and_saved_beside_the_parameters(ema_run):
