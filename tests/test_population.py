@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tiny_runs import ROOT, TINY as RUN_TINY, read_csv as _csv, subprocess_env as _env, train as _train
+from tiny_runs import ROOT, TINY as RUN_TINY, call_main, read_csv as _csv, subprocess_env as _env, train as _train
 from train import checkpoint
 from train.config import Config
 
@@ -213,9 +213,11 @@ def test_a_population_writes_one_ordinary_run_directory_per_seed(population_run)
     (["--seeds", "1", "1"], "invalid --seeds 1 1: seeds must differ"),
     (["--seeds", "1", "2", "--seed", "3"], "give --seed (one run) or --seeds (a population), not both"),
 ])
-def test_bad_population_flags_give_one_clear_line(args, message, tmp_path):
-    proc = _train(*args, "--out", str(tmp_path / "x"), check=False)
-    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+def test_bad_population_flags_give_one_clear_line(args, message, tmp_path, capsys):
+    from train.run import main
+
+    code, _, err = call_main(main, [*args, "--out", tmp_path / "x"], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
 
 
 # --- a kill in the middle of a population's checkpoint ---------------------------------------------
@@ -257,7 +259,7 @@ def test_a_commit_killed_while_renaming_is_finished(tmp_path):
     assert _steps(runs) == ([200, 200], [False, False])
 
 
-def test_sweep_vmap_runs_a_config_s_seeds_as_one_population_that_resumes_as_uninterrupted(population_run, tmp_path):
+def test_sweep_vmap_runs_a_config_s_seeds_as_one_population_that_resumes_as_uninterrupted(population_run, tmp_path, capsys):
     """``train.sweep --vmap`` launches one ``train.run --seeds``; its half-length population, resumed
     by ``train.run --resume``, must equal the fixture's uninterrupted one agent by agent."""
     whole, _ = population_run
@@ -273,8 +275,10 @@ def test_sweep_vmap_runs_a_config_s_seeds_as_one_population_that_resumes_as_unin
     for r in rows:
         first = _csv(out / "b" / f"seed{r['seed']}" / "eval.csv")[0]
         assert int(r["agent_steps_to_target"]) == int(first["agent_steps"]) == 256
-    again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0 and again.stderr.count("done, not run again") == 1
+    from train import sweep
+
+    code, _, err = call_main(sweep.main, cmd[3:], capsys)  # again, in this process: nothing left to run
+    assert code == 0 and err.count("done, not run again") == 1
 
     part = out / "b"
     resumed = _train("--resume", str(part), "--total-steps", "512")

@@ -5,10 +5,10 @@ import json
 import subprocess
 import sys
 
-from tiny_runs import ROOT, TINY, subprocess_env as _env
+from tiny_runs import ROOT, TINY, call_main, subprocess_env as _env
 
 
-def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path):
+def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path, capsys):
     out = tmp_path / "sweep"
     tiny = [a for i, a in enumerate(TINY) if "--seed" not in TINY[max(i - 1, 0) : i + 1]]  # the sweep sets the seed
     # --eval-every past --total-steps: the one evaluation is the one every run makes at its end. The
@@ -32,11 +32,14 @@ def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path)
         assert float(r["minutes_to_target"]) == float(first["minutes"])
     assert "| a | 2 | 2 of 2 |" in (out / "sweep.md").read_text()
     assert (out / "a" / "curves.png").stat().st_size > 1000
-    again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0 and again.stderr.count("done, not run again") == 2
-    bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--config", "b=--seed 3"],
-                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
-    assert bad.returncode != 0 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr
+    # Again, and refused input, in this process (nothing left to run: no Python start to pay for).
+    from train import sweep
+
+    code, _, err = call_main(sweep.main, cmd[3:], capsys)
+    assert code == 0 and err.count("done, not run again") == 2
+    code, _, err = call_main(sweep.main, ["--out", out, "--config", "b=--seed 3"], capsys)
+    assert code != 0 and "--seed is set by the sweep" in err and "Traceback" not in err
+    # ... and through the real entry point, python -m train.sweep
     bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--", "--seed", "3"],
                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr

@@ -35,6 +35,24 @@ def train(*args, check=True):
     return proc
 
 
+def call_main(main, args, capsys):
+    """A command's ``main(argv)`` in this process: ``(exit status, stdout, stderr)``, argparse's
+    ``SystemExit`` included. Input errors are found before any program is traced, so a subprocess
+    would spend its 5 s (a Python start and the JAX import, on a 2-core CPU) on nothing else; each
+    command keeps one case through its real entry point, ``python -m``, in a subprocess."""
+    capsys.readouterr()
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as e:  # as the interpreter exits on it: a message goes to stderr with status 1
+        code = e.code
+        if isinstance(code, str):
+            print(code, file=sys.stderr)
+            code = 1
+        code = 0 if code is None else code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def read_csv(path):
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
