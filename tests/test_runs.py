@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from tiny_runs import ROOT, TINY, read_csv as _csv, subprocess_env as _env, train as _train
+from tiny_runs import ROOT, TINY, call_main, read_csv as _csv, subprocess_env as _env, train as _train
 
 EMA = ["--ema-decay", "0.9"]
 
@@ -159,15 +159,28 @@ def test_a_resumed_run_evaluates_at_the_uninterrupted_run_s_steps(tmp_path):
     assert leg(tmp_path / "part", meta, target)[0] == expected
 
 
-def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(tmp_path):
-    out = tmp_path / "nan"
-    proc = _train(*TINY, "--total-steps", "2048", "--learning-rate", "1e30", "--out", str(out), check=False)
-    assert proc.returncode == 2
-    assert "loss became NaN" in proc.stderr and "Traceback" not in proc.stderr
-    from train import checkpoint
+def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(full_run, tmp_path):
+    """The tiny run resumed past its end with one layer of its parameters made NaN in its last
+    checkpoint: the next chunk's updates give a NaN loss, and the run must stop there with one line
+    and leave that checkpoint as it was. (The run's own config, so its programs come from the
+    persistent cache; a diverging learning rate would be a constant of a program of its own.)"""
+    import shutil
 
-    meta = checkpoint.load_meta(out / "checkpoints" / "latest.npz")
-    assert meta["agent_steps"] <= 256  # written before the updates (learning starts at 128)
+    out, _ = full_run
+    run = tmp_path / "nan"
+    shutil.copytree(out, run)
+    latest = run / "checkpoints" / "latest.npz"
+    with np.load(latest) as saved:
+        leaves = {k: saved[k] for k in saved.files}
+    layer = next(k for k in leaves if k.startswith(".params") and k.endswith("['kernel']"))
+    leaves[layer] = np.full_like(leaves[layer], np.nan)
+    np.savez(latest, **leaves)
+    before = latest.read_bytes()
+    proc = _train("--resume", str(run), "--total-steps", "1024", check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert "loss became NaN near agent step" in proc.stderr and "Traceback" not in proc.stderr
+    assert f"the last good checkpoint is {latest} (step 768)" in proc.stderr
+    assert latest.read_bytes() == before
 
 
 @pytest.mark.parametrize(
@@ -183,23 +196,34 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(
         (["--ema-decay", "1.5"], "invalid --ema-decay 1.5: must be in [0, 1)"),
     ],
 )
-def test_bad_input_gives_one_clear_line(args, message, tmp_path):
-    proc = _train(*args, "--out", str(tmp_path / "x"), check=False)
-    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+def test_bad_input_gives_one_clear_line(args, message, tmp_path, capsys):
+    from train.run import main
+
+    code, _, err = call_main(main, [*args, "--out", tmp_path / "x"], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()  # refused before anything was written
 
 
-def test_corrupt_checkpoint_gives_one_clear_line(full_run, tmp_path):
+def test_the_command_reports_bad_input_in_one_line(tmp_path):
+    """The real entry point, ``python -m train.run``: the cases above, in a process of its own."""
+    proc = _train("--num-envs", "0", "--out", str(tmp_path / "x"), check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == "error: invalid --num-envs 0: must be >= 1", proc.stderr
+
+
+def test_corrupt_checkpoint_gives_one_clear_line(full_run, tmp_path, capsys):
     out, _ = full_run
     broken = tmp_path / "broken"
     (broken / "checkpoints").mkdir(parents=True)
     (broken / "config.json").write_text((out / "config.json").read_text())
     (broken / "metrics.csv").write_text((out / "metrics.csv").read_text())
     (broken / "checkpoints" / "latest.npz").write_bytes(b"not a checkpoint")
-    proc = _train("--resume", str(broken), check=False)
-    assert proc.returncode == 2 and "corrupt" in proc.stderr and "Traceback" not in proc.stderr
-    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(broken / "checkpoints" / "latest.npz")],
-                        cwd=ROOT, env=_env(), capture_output=True, text=True)
-    assert ev.returncode == 2 and "corrupt" in ev.stderr and "Traceback" not in ev.stderr
+    from train import evaluate, run
+
+    code, _, err = call_main(run.main, ["--resume", broken], capsys)
+    assert code == 2 and "corrupt" in err and "Traceback" not in err
+    code, _, err = call_main(evaluate.main, [broken / "checkpoints" / "latest.npz"], capsys)
+    assert code == 2 and "corrupt" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("text, message", [
@@ -207,18 +231,21 @@ def test_corrupt_checkpoint_gives_one_clear_line(full_run, tmp_path):
     ('[1, 2]', "is not a training config: expected a JSON object of fields, got list"),
     ('{"sede": 1}', "is not a training config: unknown config field 'sede'"),
 ])
-def test_a_broken_config_json_is_named_by_evaluate_and_resume(text, message, tmp_path):
+def test_a_broken_config_json_is_named_by_evaluate_and_resume(text, message, tmp_path, capsys):
+    from train import evaluate
+
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
     (run / "config.json").write_text(text)
     (run / "checkpoints" / "params.npz").write_bytes(b"")
-    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(run)], cwd=ROOT, env=_env(),
-                        capture_output=True, text=True, timeout=300)
-    assert ev.returncode == 2 and "Traceback" not in ev.stderr
-    assert ev.stderr.strip() == f"error: {run / 'config.json'} {message}"
-    proc = _train("--resume", str(run), check=False)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert f"--resume {run}: {run / 'config.json'} {message}" in proc.stderr
+    code, _, err = call_main(evaluate.main, [run], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert err.strip() == f"error: {run / 'config.json'} {message}"
+    from train.run import main
+
+    code, _, err = call_main(main, ["--resume", run], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert f"--resume {run}: {run / 'config.json'} {message}" in err
 
 
 def test_evaluate_prints_scores_and_the_mean_line(full_run):
@@ -243,9 +270,10 @@ def test_evaluate_reports_each_epsilon_beside_greedy(full_run):
     assert lines[0] == "# epsilon 0 (greedy)" and lines.count("# epsilon 0.5") == 1
     means = [line for line in lines if line.startswith("mean score: ")]
     assert [m.split("(")[-1] for m in means] == ["jaxpong, greedy)", "jaxpong, epsilon 0.5)"]
+    # bad input through the real entry point, python -m train.evaluate: one line, no traceback
     bad = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--epsilon", "0", "1.5"],
                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
-    assert bad.returncode == 2 and "--epsilon must be in [0, 1], got 1.5" in bad.stderr
+    assert bad.returncode == 2 and "--epsilon must be in [0, 1], got 1.5" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run):
