@@ -121,6 +121,12 @@ def frame_cap_steps(cap, frames_per_step: int) -> int | None:
     return -(-int(cap) // frames_per_step)
 
 
+def reset_from_table(env: Environment, key, table):
+    """``env.initial(key, params)`` read from ``table = env.reset_table(params)`` (the table's
+    definition): a program that has the table does not emulate the no-op start again."""
+    return jax.tree_util.tree_map(lambda t: t[env.reset_row(key)], table)
+
+
 def deterministic_reset_table(env: Environment, params):
     """The one-row table of an env whose reset ignores its key."""
     return jax.tree_util.tree_map(lambda x: x[None], env.initial(jax.random.PRNGKey(0), params))

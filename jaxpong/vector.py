@@ -117,8 +117,17 @@ class VectorEnv:
         initial = self.env.traced("initial")
         return self._map_envs(lambda k: initial(k, params), self._env_keys(key))
 
-    def initial(self, key, params):
-        table = self.env.traced("reset_table")(params)
+    def reset_table(self, params):
+        """The env's reset table (``None`` where it has none), computed by a program of its own: a
+        trainer's init and its evaluation player take it as an input instead of each compiling the
+        env's no-op resets into theirs. Called outside a trace it runs that program (compiled once
+        per process and env, as ``params`` are its arguments); inside one, it is part of the caller."""
+        return self.env.traced("reset_table")(params)
+
+    def initial(self, key, params, table=None):
+        """``(obs[N], state)``; ``table``: this env's ``reset_table(params)`` where the caller has it
+        already (it must be built from ``params``), else it is built here."""
+        table = self.reset_table(params) if table is None else table
         if table is None:
             obs, env_state = self._reset_all(key, params)
         else:

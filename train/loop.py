@@ -29,6 +29,7 @@ from flax import struct
 from jax.sharding import NamedSharding, SingleDeviceSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxpong.core import reset_from_table
 from jaxpong.sharding import Shards
 from jaxpong.vector import VectorEnv
 from train import buffer as replay
@@ -157,10 +158,14 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
     update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta, shards)
     frame_shape = env.observation_shape[1:]
 
-    def collect_probe(key):
-        """``probe_states`` observations from one env under uniformly random actions, 8 steps apart."""
+    def collect_probe(key, table):
+        """``probe_states`` observations from one env under uniformly random actions, 8 steps apart;
+        its reset read from the reset table where the env has one."""
         key_reset, key_run = jax.random.split(key)
-        obs, state = env.traced("initial")(key_reset, env_params)
+        if table is None:
+            obs, state = env.traced("initial")(key_reset, env_params)
+        else:
+            obs, state = reset_from_table(env, key_reset, table)
 
         def body(carry, k):
             obs, state = carry
@@ -180,10 +185,10 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         params = network.init(key, jnp.zeros((1,) + env.observation_shape, env.observation_dtype))
         return params, params, optimizer.init(params)
 
-    def init_envs(key_envs, key_probe):
-        """The envs' first states and the probe observations: one program, whose env logic XLA
-        compiles once for both."""
-        return venv.initial(key_envs, env_params), collect_probe(key_probe)
+    def init_envs(key_envs, key_probe, table):
+        """The envs' first states (their resets from ``table``) and the probe observations: one
+        program, whose env logic XLA compiles once for both."""
+        return venv.initial(key_envs, env_params, table), collect_probe(key_probe, table)
 
     def assemble(rng, learner, envs, with_buffer=True):
         params, target_params, opt_state = learner
@@ -209,7 +214,10 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
     def make_init(network_piece, envs_piece, assemble_piece):
         def init(rng):
             rng, k_net, k_env, k_probe = jax.random.split(rng, 4)
-            return assemble_piece(rng, network_piece(k_net), envs_piece(k_env, k_probe))
+            # The reset table is a program of its own on one device, which the evaluation player
+            # runs too (``play.make_player``): compiled once per process, not into both.
+            table = venv.reset_table(env_params)
+            return assemble_piece(rng, network_piece(k_net), envs_piece(k_env, k_probe, table))
 
         return init
 

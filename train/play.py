@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpong import render
+from jaxpong.core import reset_from_table
 from jaxpong.vector import VectorEnv
 
 
@@ -44,15 +45,20 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
 
         return jax.lax.scan(body, carry, None, length=chunk)[0]
 
-    start = jax.jit(lambda key: venv.initial(key, env_params))
+    # The reset table from the env's own program, the one a trainer's init runs (``VectorEnv.reset_table``).
+    start = jax.jit(lambda key, table: venv.initial(key, env_params, table))
 
     default_epsilon = epsilon
 
     def play(params, seed: int, epsilon: float | None = None):
         epsilon = jnp.float32(default_epsilon if epsilon is None else epsilon)
+        # Committed to this process's first device, as a trainer's evaluation passes them: numpy
+        # parameters (train.evaluate's, from a checkpoint) would lower to another program, which a
+        # persistent compilation cache could not share with the training run's.
+        params = jax.device_put(params, jax.local_devices()[0])
         key = jax.random.PRNGKey(seed)
         key, k0 = jax.random.split(key)
-        obs, state = start(k0)
+        obs, state = start(k0, venv.reset_table(env_params))
         carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool), jnp.zeros(episodes, bool))
         for _ in range(0, max_steps, chunk):
             carry = run(params, carry, epsilon)
@@ -75,9 +81,11 @@ def play_jaxpong(env, env_params, network, params, episodes: int, seed: int, eps
 def record_game(env, env_params, network, params, seed: int, max_steps: int):
     """RGB frames (one per agent step) of one greedy game, up to ``max_steps`` agent steps."""
 
+    table = env.traced("reset_table")(env_params)  # the program the trainer and the player ran (one compile)
+
     @jax.jit
-    def run(key):
-        obs, state = env.traced("initial")(key, env_params)
+    def run(key, table):
+        obs, state = env.traced("initial")(key, env_params) if table is None else reset_from_table(env, key, table)
 
         def body(c, k):
             obs, state, done = c
@@ -89,6 +97,6 @@ def record_game(env, env_params, network, params, seed: int, max_steps: int):
         _, (frames, done) = jax.lax.scan(body, (obs, state, jnp.bool_(False)), jax.random.split(key, max_steps))
         return frames, done
 
-    frames, done = run(jax.random.PRNGKey(seed))
+    frames, done = run(jax.random.PRNGKey(seed), table)
     keep = ~np.asarray(done)
     return np.asarray(frames)[keep]
