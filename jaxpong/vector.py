@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpong.core import Environment, select_tree
+from jaxpong.core import Environment, reset_from_table, select_tree
 from jaxpong.sharding import Shards
 
 
@@ -131,8 +131,7 @@ class VectorEnv:
         if table is None:
             obs, env_state = self._reset_all(key, params)
         else:
-            rows = jax.vmap(self.env.reset_row)(self._env_keys(key))
-            obs, env_state = jax.tree_util.tree_map(lambda t: t[rows], table)
+            obs, env_state = jax.vmap(lambda k: reset_from_table(self.env, k, table))(self._env_keys(key))
         zeros = jnp.zeros(self.local_envs, jnp.float32)
         return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.local_envs, jnp.int32), table)
 
@@ -143,8 +142,7 @@ class VectorEnv:
         def one(carry):
             obs, env_state, left = carry
             i = jnp.argmax(left)
-            row = self.env.reset_row(self._env_keys(key)[i])
-            fresh_obs, fresh_state = jax.tree_util.tree_map(lambda t: t[row], table)
+            fresh_obs, fresh_state = reset_from_table(self.env, self._env_keys(key)[i], table)
             put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, i, 0)
             return put(obs, fresh_obs), jax.tree_util.tree_map(put, env_state, fresh_state), left.at[i].set(False)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,8 +47,10 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
 
         return jax.lax.scan(body, carry, None, length=chunk)[0]
 
-    # The reset table from the env's own program, the one a trainer's init runs (``VectorEnv.reset_table``).
+    # The reset table from the env's own program, the one a trainer's init runs (``VectorEnv.reset_table``),
+    # computed at the first game and kept: a trainer plays every evaluation from it.
     start = jax.jit(lambda key, table: venv.initial(key, env_params, table))
+    reset_table = functools.cache(lambda: venv.reset_table(env_params))
 
     default_epsilon = epsilon
 
@@ -58,7 +62,7 @@ def make_player(env, env_params, network, episodes: int, epsilon: float = 0.0, m
         params = jax.device_put(params, jax.local_devices()[0])
         key = jax.random.PRNGKey(seed)
         key, k0 = jax.random.split(key)
-        obs, state = start(k0, venv.reset_table(env_params))
+        obs, state = start(k0, reset_table())
         carry = (obs, state, key, jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, bool), jnp.zeros(episodes, bool))
         for _ in range(0, max_steps, chunk):
             carry = run(params, carry, epsilon)
