@@ -121,9 +121,13 @@ def frame_cap_steps(cap, frames_per_step: int) -> int | None:
     return -(-int(cap) // frames_per_step)
 
 
-def reset_from_table(env: Environment, key, table):
-    """``env.initial(key, params)`` read from ``table = env.reset_table(params)`` (the table's
-    definition): a program that has the table does not emulate the no-op start again."""
+def reset_from_table(env: Environment, key, params, table):
+    """``env.initial(key, params)``, read from ``table = env.reset_table(params)`` (the table's
+    definition) where the env has one: a program that has the table does not emulate the no-op
+    start again. With ``table=None`` (an env without one) it is ``initial`` itself, so callers need
+    not branch."""
+    if table is None:
+        return env.traced("initial")(key, params)
     return jax.tree_util.tree_map(lambda t: t[env.reset_row(key)], table)
 
 

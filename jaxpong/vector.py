@@ -131,18 +131,18 @@ class VectorEnv:
         if table is None:
             obs, env_state = self._reset_all(key, params)
         else:
-            obs, env_state = jax.vmap(lambda k: reset_from_table(self.env, k, table))(self._env_keys(key))
+            obs, env_state = jax.vmap(lambda k: reset_from_table(self.env, k, params, table))(self._env_keys(key))
         zeros = jnp.zeros(self.local_envs, jnp.float32)
         return obs, VectorState(env_state, zeros, zeros, jnp.zeros(self.local_envs, jnp.int32), table)
 
-    def _reset_from_table(self, key, table, done, obs, env_state):
+    def _reset_from_table(self, key, params, table, done, obs, env_state):
         """Copy each ended env's reset row in, one env at a time: the work is the envs that ended
         (their keys too: env i's key is drawn only when it ended, as ``initial`` would draw it)."""
 
         def one(carry):
             obs, env_state, left = carry
             i = jnp.argmax(left)
-            fresh_obs, fresh_state = reset_from_table(self.env, self._env_keys(key)[i], table)
+            fresh_obs, fresh_state = reset_from_table(self.env, self._env_keys(key)[i], params, table)
             put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, i, 0)
             return put(obs, fresh_obs), jax.tree_util.tree_map(put, env_state, fresh_state), left.at[i].set(False)
 
@@ -170,7 +170,7 @@ class VectorEnv:
 
             next_obs, next_env_state = jax.lax.cond(done.any(), reset_done, lambda _: (obs, env_state), None)
         else:
-            next_obs, next_env_state = self._reset_from_table(key_reset, state.reset_table, done, obs, env_state)
+            next_obs, next_env_state = self._reset_from_table(key_reset, params, state.reset_table, done, obs, env_state)
         keep = ~done
         new_state = VectorState(
             env_state=next_env_state,

@@ -8,6 +8,7 @@ import pytest
 
 import jaxpong
 from jaxpong import wrappers as W
+from jaxpong.core import reset_from_table
 from jaxpong.vector import VectorEnv
 
 
@@ -47,6 +48,20 @@ def test_reset_table_rows_are_initial(env_id, kwargs):
     assert _leaves_equal(jax.tree_util.tree_map(lambda t: t[rows], table), expected)
     if env_id == "PongDQN-v0" and not kwargs:
         assert jax.tree_util.tree_leaves(table)[0].shape[0] == 30 and len(np.unique(np.asarray(rows))) > 20
+
+
+def test_reset_from_table_is_initial_with_a_table_and_without():
+    """The one reset callers use: the table's row where the env has a table, ``initial`` where not."""
+    env, params = jaxpong.make("PongDQN-v0")
+    keys = jax.random.split(jax.random.PRNGKey(5), 16)
+    expected = jax.jit(jax.vmap(env.initial, in_axes=(0, None)))(keys, params)
+    table = jax.jit(env.reset_table)(params)
+    from_table = jax.jit(jax.vmap(lambda k: reset_from_table(env, k, params, table)))(keys)
+    hidden = _NoTable(env)
+    assert hidden.reset_table(params) is None
+    emulated = jax.jit(jax.vmap(lambda k: reset_from_table(hidden, k, params, None)))(keys)
+    assert _leaves_equal(from_table, expected) and _leaves_equal(emulated, expected)
+    assert len(np.unique(np.asarray(jax.vmap(env.reset_row)(keys)))) > 1  # the keys pick different rows
 
 
 def test_table_resets_and_chunks_equal_emulated_resets_step_for_step():

@@ -162,10 +162,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         """``probe_states`` observations from one env under uniformly random actions, 8 steps apart;
         its reset read from the reset table where the env has one."""
         key_reset, key_run = jax.random.split(key)
-        if table is None:
-            obs, state = env.traced("initial")(key_reset, env_params)
-        else:
-            obs, state = reset_from_table(env, key_reset, table)
+        obs, state = reset_from_table(env, key_reset, env_params, table)
 
         def body(carry, k):
             obs, state = carry

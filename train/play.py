@@ -89,7 +89,7 @@ def record_game(env, env_params, network, params, seed: int, max_steps: int):
 
     @jax.jit
     def run(key, table):
-        obs, state = env.traced("initial")(key, env_params) if table is None else reset_from_table(env, key, table)
+        obs, state = reset_from_table(env, key, env_params, table)
 
         def body(c, k):
             obs, state, done = c
