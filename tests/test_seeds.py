@@ -12,13 +12,19 @@ from train.config import Config
 HEADER = "agent_steps,minutes,episodes,mean_score,std_score,min_score,max_score\n"
 
 
-def _run_dir(root, name, seed, scores_by_minute, total_steps=150_000):
+def _evals(scores_by_minute):
+    return HEADER + "".join(f"{50_000 * (i + 1)},{minutes},10,{score},0.0,{score},{score}\n"
+                            for i, (minutes, score) in enumerate(scores_by_minute))
+
+
+def _run_dir(root, name, seed, scores_by_minute, total_steps=150_000, ema_by_minute=None):
     run = root / name
     run.mkdir()
-    (run / "config.json").write_text(Config(seed=seed, total_steps=total_steps).to_json())
-    lines = [f"{50_000 * (i + 1)},{minutes},10,{score},0.0,{score},{score}\n"
-             for i, (minutes, score) in enumerate(scores_by_minute)]
-    (run / "eval.csv").write_text(HEADER + "".join(lines))
+    ema_decay = 0.0 if ema_by_minute is None else 0.9998
+    (run / "config.json").write_text(Config(seed=seed, total_steps=total_steps, ema_decay=ema_decay).to_json())
+    (run / "eval.csv").write_text(_evals(scores_by_minute))
+    if ema_by_minute is not None:
+        (run / "eval_ema.csv").write_text(_evals(ema_by_minute))
     return run
 
 
@@ -39,6 +45,26 @@ def test_seeds_tables_each_run_under_the_seed_its_config_names_and_draws_them(tm
     assert "| defaults | 1 | - | - | -4.0 | 2.0 | 150,000 | 16.5 | new |" in out
     assert "| defaults | 3 | 2 of 3 | 18.5 |" in out
     assert figure.stat().st_size > 1000 and f"figure: {figure}" in out
+
+
+def test_seeds_tables_the_moving_average_from_eval_ema_csv_when_asked(tmp_path, capsys):
+    # The online parameters reach +18 at the second evaluation, the average only at the third, with other scores.
+    a = _run_dir(tmp_path, "a", 0, [(5.0, -21.0), (11.0, 18.5), (17.0, 4.0)],
+                 ema_by_minute=[(5.0, -21.0), (11.0, 2.0), (17.0, 21.0)])
+    assert seeds.main([str(a)]) == 0
+    assert "| runs | 0 | 11.0 | 100,000 | 4.0 | 18.5 | 150,000 | 17.0 | done |" in capsys.readouterr().out
+    figure = tmp_path / "ema.png"
+    assert seeds.main([str(a), "--parameters", "ema", "--figure", str(figure)]) == 0
+    out = capsys.readouterr().out
+    assert "| runs | 0 | 17.0 | 150,000 | 21.0 | 21.0 | 150,000 | 17.0 | done |" in out
+    assert figure.stat().st_size > 1000
+    # A run made without the average has nothing to read, and says why.
+    b = _run_dir(tmp_path, "b", 1, [(5.0, -21.0)])
+    assert seeds.main([str(a), str(b), "--parameters", "ema"]) == 2
+    assert f"{b} has no eval_ema.csv: it was run without --ema-decay" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        seeds.main([str(a), "--parameters", "target"])
+    assert "invalid choice: 'target'" in capsys.readouterr().err
 
 
 def test_seeds_refuses_two_runs_of_one_seed_and_directories_that_are_not_runs(tmp_path, capsys):

@@ -8,6 +8,8 @@ elsewhere under names of their own, so this reads any run directories, takes eac
 ``config.json``, prints the sweep's Markdown table over them (minutes and agent steps to the first
 greedy evaluation at ``--target``, last and best scores, the median over the seeds) and draws
 ``train.plots.draw_seeds``: each seed, their mean and range, against agent steps and against minutes.
+``--parameters ema`` reads the same games played by the moving average of the parameters
+(``eval_ema.csv``, runs made with ``--ema-decay``) instead of the online parameters' ``eval.csv``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from train.config import Config
 from train.plots import draw_seeds
 from train.sweep import markdown_table, read_evals, summarize
 
+EVALS_FILE = {"online": "eval.csv", "ema": "eval_ema.csv"}
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m train.seeds", description=__doc__.split("\n\n")[0])
@@ -28,23 +32,30 @@ def parse_args(argv=None):
     p.add_argument("--title", default=None, help="the figure's title (default: greedy evaluations over seeds ...)")
     p.add_argument("--label", default="runs", help="the runs' name in the table's config column (default 'runs')")
     p.add_argument("--target", type=float, default=18.0, help="greedy mean score that counts as solved (default 18)")
+    p.add_argument("--parameters", choices=sorted(EVALS_FILE), default="online",
+                   help="whose greedy evaluations: the online parameters' (eval.csv, default) or their moving "
+                        "average's (eval_ema.csv, runs made with --ema-decay)")
     args = p.parse_args(argv)
     if args.figure is not None and args.figure.suffix.lower() != ".png":
         p.error(f"--figure {args.figure} must name a .png file")
     return args
 
 
-def seeds_of(runs: list[Path]) -> dict[int, Path]:
+def seeds_of(runs: list[Path], evals_file: str = "eval.csv") -> dict[int, Path]:
     """Each run directory by the seed its config names; ValueError for a directory that is not a
-    run, or two runs of one seed (their curves would be drawn as one)."""
+    run, one without the evaluations asked for, or two runs of one seed (their curves would be drawn
+    as one)."""
     by_seed: dict[int, Path] = {}
     for run in runs:
         config = run / "config.json"
         if not config.is_file():
             raise ValueError(f"{run} is not a run directory: it has no config.json")
-        if not (run / "eval.csv").is_file():
-            raise ValueError(f"{run} has no eval.csv: the run has made no greedy evaluation yet")
-        seed = Config.load(config).seed
+        cfg = Config.load(config)
+        if not (run / evals_file).is_file():
+            if evals_file == EVALS_FILE["ema"] and not cfg.ema_decay:
+                raise ValueError(f"{run} has no {evals_file}: it was run without --ema-decay")
+            raise ValueError(f"{run} has no {evals_file}: the run has made no greedy evaluation yet")
+        seed = cfg.seed
         if seed in by_seed:
             raise ValueError(f"{by_seed[seed]} and {run} are both seed {seed}: give one run per seed")
         by_seed[seed] = run
@@ -54,15 +65,18 @@ def seeds_of(runs: list[Path]) -> dict[int, Path]:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        by_seed = seeds_of(args.runs)
-        rows = [summarize(args.label, seed, run, args.target) for seed, run in by_seed.items()]
+        evals_file = EVALS_FILE[args.parameters]
+        by_seed = seeds_of(args.runs, evals_file)
+        rows = [summarize(args.label, seed, run, args.target, evals_file) for seed, run in by_seed.items()]
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(markdown_table(rows, args.target))
     if args.figure is not None:
-        title = args.title or f"greedy evaluations over seeds {', '.join(map(str, by_seed))}"
-        path = draw_seeds({seed: read_evals(run) for seed, run in by_seed.items()}, args.figure, title, args.target)
+        whose = " of the moving average" if args.parameters == "ema" else ""
+        title = args.title or f"greedy evaluations{whose} over seeds {', '.join(map(str, by_seed))}"
+        path = draw_seeds({seed: read_evals(run, evals_file) for seed, run in by_seed.items()}, args.figure, title,
+                          args.target)
         print(f"figure: {path}")
     return 0
 

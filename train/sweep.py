@@ -93,16 +93,16 @@ def run_status(run_dir: Path) -> str:
     return "done" if checkpoint.load_meta(latest)["agent_steps"] >= total else "partial"
 
 
-def read_evals(run_dir: Path) -> list[dict]:
-    path = run_dir / "eval.csv"
+def read_evals(run_dir: Path, evals_file: str = "eval.csv") -> list[dict]:
+    path = run_dir / evals_file
     if not path.is_file():
         return []
     with open(path, newline="") as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def summarize(label: str, seed: int, run_dir: Path, target: float) -> dict:
-    evals = read_evals(run_dir)
+def summarize(label: str, seed: int, run_dir: Path, target: float, evals_file: str = "eval.csv") -> dict:
+    evals = read_evals(run_dir, evals_file)
     hit = next((e for e in evals if e["mean_score"] >= target), None)
     scores = [e["mean_score"] for e in evals if not math.isnan(e["mean_score"])]
     return {
