@@ -89,6 +89,9 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
     for name in ("mean_q.png", "delta_mean_q.png", "max_q.png", "rewards.png", "eval_score.png", "greedy_play.gif"):
         assert (out / "plots" / name).stat().st_size > 1000
     assert "outputs:" in proc.stdout and str(out / "metrics.csv") in proc.stdout
+    policy = next(line for line in proc.stdout.splitlines() if line.strip().startswith("policy:"))
+    assert policy.split()[-1] == str(out / "checkpoints" / "best.npz")
+    assert f"greedy {best['eval_mean_score']:+.1f} at {best['agent_steps']:,})" in policy
 
 
 def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(ema_run, tmp_path):
@@ -259,6 +262,66 @@ def test_evaluate_prints_scores_and_the_mean_line(full_run):
     # 500-frame games (TINY) end long before anyone reaches 21: every one is reported as cut off.
     assert all(line.endswith("(cut off by the 500-frame limit, game unfinished)") for line in lines[:2])
     assert lines[2] == "2 of 2 games were cut off by the 500-frame limit before either side reached 21"
+
+
+def _evaluated_file(run, *flags):
+    """The checkpoint ``train.evaluate RUN FLAGS`` names on stderr as the one it plays."""
+    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(run), "--episodes", "1", *flags],
+                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    playing = [line for line in ev.stderr.splitlines() if line.startswith("playing ")]
+    assert len(playing) == 1, ev.stderr
+    return playing[0]
+
+
+def test_evaluate_plays_the_run_s_policy_its_best_evaluation_unless_told(full_run, tmp_path):
+    """A run directory is played by its best greedy evaluation's parameters (``best.npz``, with the
+    step and score it was chosen at); ``--checkpoint params`` plays the last parameters; and a run
+    that made no evaluation, so kept no ``best.npz``, is played by its last parameters."""
+    out, _ = full_run
+    from train import checkpoint
+
+    best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
+    assert _evaluated_file(out) == (f"playing {out / 'checkpoints' / 'best.npz'} (agent step {best['agent_steps']:,}: "
+                                    f"greedy {best['eval_mean_score']:+.2f} in the run's evaluation there)")
+    last = checkpoint.load_meta(out / "checkpoints" / "params.npz")["agent_steps"]
+    assert _evaluated_file(out, "--checkpoint", "params") == f"playing {out / 'checkpoints' / 'params.npz'} (agent step {last:,})"
+    unevaluated = tmp_path / "unevaluated"
+    (unevaluated / "checkpoints").mkdir(parents=True)
+    (unevaluated / "config.json").write_text((out / "config.json").read_text())
+    (unevaluated / "checkpoints" / "params.npz").write_bytes((out / "checkpoints" / "params.npz").read_bytes())
+    assert _evaluated_file(unevaluated).startswith(f"playing {unevaluated / 'checkpoints' / 'params.npz'} (")
+
+
+def test_the_end_of_run_gif_plays_the_policy(full_run, tmp_path, monkeypatch):
+    """``RunRecord.finish`` records its greedy game with ``best.npz``'s parameters, not the last
+    ones it is handed. The copy's ``best.npz`` is rewritten as the last parameters plus one, so the
+    two differ whichever evaluation of the tiny run came out best."""
+    import shutil
+    from types import SimpleNamespace
+
+    from train import checkpoint, play
+    from train.config import Config
+    from train.evaluate import load_agent
+    from train.run import Paths, RunRecord
+
+    out, _ = full_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    paths = Paths.of(copy)
+    last = load_agent(paths.params).params
+    meta = checkpoint.load_meta(paths.best)
+    checkpoint.save(paths.best, {"params": jax.tree_util.tree_map(lambda x: x + 1, last)}, meta)
+    played = []
+    monkeypatch.setattr(play, "record_game", lambda env, env_params, network, params, seed, steps:
+                        played.append(params) or np.zeros((2, 210, 160, 3), np.uint8))
+    record = RunRecord(paths, Config.load(paths.config), writer=True, meta=checkpoint.load_meta(paths.latest))
+    outputs = dict(record.finish(SimpleNamespace(env=None, env_params=None, network=None), last))
+    assert len(played) == 1
+    got = jax.tree_util.tree_leaves(played[0])
+    for g, want in zip(got, jax.tree_util.tree_leaves(last), strict=True):
+        np.testing.assert_array_equal(g, np.asarray(want) + 1)
+    assert outputs[f"policy: best evaluation (greedy {meta['eval_mean_score']:+.1f} at {meta['agent_steps']:,})"] == paths.best
 
 
 def test_evaluate_reports_each_epsilon_beside_greedy(full_run):

@@ -10,17 +10,28 @@ greedy), each episode's raw game score (agent - opponent) is printed, then ``mea
 N episodes`` (± is the standard deviation). A greedy agent in a deterministic game can fall into a
 rally that repeats without end: such games are reported as cut off by the frame limit (or, with
 no limit, as still running), never averaged in silently as results of a finished game.
+
+A run directory is played by its policy unless ``--checkpoint`` says otherwise: the parameters of
+its best greedy evaluation during training (``best.npz``). The last parameters of a DQN run are
+whatever the last updates left, and in deterministic Pong a greedy policy that scores +21 in one
+evaluation can lock into rallies that never end in the next; the evaluations are the run's own
+held-out games (jaxpong, seed + 10,007), never the games this command plays, so choosing by them
+is model selection on a validation set, not on the test. The file played is named on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from train.checkpoint import CheckpointError
+
+
+CHECKPOINTS = ("policy", "params", "best", "ema")
 
 
 def parse_args(argv=None):
@@ -32,9 +43,11 @@ def parse_args(argv=None):
     p.add_argument("--epsilon", type=float, nargs="+", default=[0.0],
                    help="exploration rate(s) during evaluation, each reported on its own (default 0: greedy)")
     p.add_argument("--repeat-action-probability", type=float, default=0.0, help="ALE sticky actions (--backend ale)")
-    p.add_argument("--checkpoint", choices=("params", "best", "ema"), default="params",
-                   help="which parameters of a run directory: the last ('params'), the best greedy evaluation during "
-                        "training ('best'), or the last moving average of the parameters ('ema', a run with --ema-decay)")
+    p.add_argument("--checkpoint", choices=CHECKPOINTS, default="policy",
+                   help="which parameters of a run directory: the run's policy ('policy': its best greedy evaluation's "
+                        "parameters, or the last ones where it made no evaluation), the last ('params'), the best "
+                        "greedy evaluation during training ('best'), or the last moving average of the parameters "
+                        "('ema', a run with --ema-decay)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
@@ -49,6 +62,8 @@ def parse_args(argv=None):
 def _locate(target: Path, which: str) -> tuple[Path, Path]:
     """(checkpoint file, config.json) for a run directory or a checkpoint inside one."""
     if target.is_dir():
+        if which == "policy":
+            which = "best" if (target / "checkpoints" / "best.npz").is_file() else "params"
         ckpt = target / "checkpoints" / f"{which}.npz"
         config = target / "config.json"
     elif target.is_file():
@@ -64,7 +79,28 @@ def _locate(target: Path, which: str) -> tuple[Path, Path]:
     return ckpt, config
 
 
-def load_agent(target: Path, which: str = "params"):
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """A trained agent as a checkpoint holds it, with the env and network its run was trained on."""
+
+    checkpoint: Path
+    meta: dict  # the checkpoint's own record: agent_steps, and eval_mean_score for best.npz
+    config: object  # train.config.Config
+    env: object
+    env_params: object
+    network: object
+    params: object
+
+    def describe(self) -> str:
+        """What is played, for the reader of a log: the file, and for a best evaluation its score."""
+        notes = [f"agent step {self.meta['agent_steps']:,}"] if "agent_steps" in self.meta else []
+        if "eval_mean_score" in self.meta:
+            notes.append(f"greedy {self.meta['eval_mean_score']:+.2f} in the run's evaluation there")
+        return f"{self.checkpoint}" + (f" ({': '.join(notes)})" if notes else "")
+
+
+def load_agent(target: Path, which: str = "policy") -> Agent:
+    """A run directory's ``which`` parameters (one of ``CHECKPOINTS``), or one checkpoint file's."""
     import jax
 
     from train import checkpoint
@@ -79,8 +115,8 @@ def load_agent(target: Path, which: str = "params"):
     env, env_params = config.make_env()
     network = NatureQNetwork(num_actions=env.num_actions, dueling=config.dueling)
     template = {"params": jax.eval_shape(network.init, jax.random.PRNGKey(0), np.zeros((1,) + env.observation_shape, np.uint8))}
-    tree, _ = checkpoint.load(ckpt, template)
-    return config, env, env_params, network, tree["params"]
+    tree, meta = checkpoint.load(ckpt, template)
+    return Agent(ckpt, meta, config, env, env_params, network, tree["params"])
 
 
 def _play(args, env, env_params, network, params, epsilon, player):
@@ -100,7 +136,9 @@ def _play(args, env, env_params, network, params, epsilon, player):
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        _, env, env_params, network, params = load_agent(args.target, args.checkpoint)
+        agent = load_agent(args.target, args.checkpoint)
+        print(f"playing {agent.describe()}", file=sys.stderr)
+        env, env_params, network, params = agent.env, agent.env_params, agent.network, agent.params
         player = None
         if args.backend == "jaxpong":
             from train.play import make_player

@@ -277,7 +277,11 @@ class RunRecord:
                 "evaluations": len(self.evals.rows), "seconds": seconds}
 
     def finish(self, trainer, params) -> list[tuple[str, Path]]:
-        """Figures and the greedy-play GIF; the run's outputs as (label, path)."""
+        """Figures and the greedy-play GIF of the run's policy; the run's outputs as (label, path).
+        The policy a run hands over is its best greedy evaluation's parameters (``best.npz``),
+        ``params`` (the last) where it made none: in deterministic Pong the last parameters of
+        seeds 0-2 scored +16.8, -8.4 and +3.7 greedy on real ALE, their best evaluations' +20.3
+        to +21.0 (README, "Results on a 2-core CPU"). ``train.evaluate`` plays the same file."""
         from train import plots  # matplotlib: 1.3 s of a start on a 2-core CPU, needed only here at the end
 
         paths, config = self.paths, self.config
@@ -289,9 +293,12 @@ class RunRecord:
         if self.ema_evals is not None and self.ema_evals.rows:
             outputs.append(("greedy evaluations of the EMA parameters", paths.ema_evals))
         outputs += [("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
-                    ("parameters", paths.params)]
+                    ("last parameters", paths.params)]
         if paths.best.exists():
-            outputs.append(("best parameters (greedy evaluation)", paths.best))
+            best = checkpoint.load_meta(paths.best)
+            outputs.append((f"policy: best evaluation (greedy {best['eval_mean_score']:+.1f} at {best['agent_steps']:,})",
+                            paths.best))
+            params = checkpoint.load(paths.best, {"params": params})[0]["params"]
         if paths.ema.exists():
             outputs.append(("EMA of the parameters (--ema-decay)", paths.ema))
         outputs += [("figure", p) for p in figures]
@@ -300,7 +307,7 @@ class RunRecord:
 
             frames = record_game(trainer.env, trainer.env_params, trainer.network, params, config.seed,
                                  max(config.gif_frames // 4, 1))
-            outputs.append(("greedy play GIF", plots.write_gif(frames, paths.plots / "greedy_play.gif")))
+            outputs.append(("greedy play GIF (the policy)", plots.write_gif(frames, paths.plots / "greedy_play.gif")))
         return outputs
 
 
@@ -455,8 +462,8 @@ def run(args) -> int:
               f"shaped return {_recent(record.log.rows, 'total_reward'):+.0f}")
         print("outputs:")
         for label, path in outputs:
-            print(f"  {label:<42} {path}")
-        print(f"evaluate: python -m train.evaluate {record.paths.root} --backend ale --episodes 10")
+            print(f"  {label:<52} {path}")
+        print(f"evaluate the policy: python -m train.evaluate {record.paths.root} --backend ale --episodes 10")
     return 0
 
 if __name__ == "__main__":
