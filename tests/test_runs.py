@@ -295,8 +295,9 @@ def test_evaluate_plays_the_run_s_policy_its_best_evaluation_unless_told(full_ru
 
 def test_the_end_of_run_gif_plays_the_policy(full_run, tmp_path, monkeypatch):
     """``RunRecord.finish`` records its greedy game with ``best.npz``'s parameters, not the last
-    ones it is handed. The copy's ``best.npz`` is rewritten as the last parameters plus one, so the
-    two differ whichever evaluation of the tiny run came out best."""
+    ones it is handed, and with the last ones where there is no ``best.npz``. The copy's ``best.npz``
+    is rewritten as the last parameters plus one, so the two differ whichever evaluation of the
+    tiny run came out best."""
     import shutil
     from types import SimpleNamespace
 
@@ -322,6 +323,12 @@ def test_the_end_of_run_gif_plays_the_policy(full_run, tmp_path, monkeypatch):
     for g, want in zip(got, jax.tree_util.tree_leaves(last), strict=True):
         np.testing.assert_array_equal(g, np.asarray(want) + 1)
     assert outputs[f"policy: best evaluation (greedy {meta['eval_mean_score']:+.1f} at {meta['agent_steps']:,})"] == paths.best
+
+    paths.best.unlink()  # a run that made no evaluation hands over, and records, its last parameters
+    outputs = dict(record.finish(SimpleNamespace(env=None, env_params=None, network=None), last))
+    assert len(played) == 2 and not any(label.startswith("policy") for label in outputs)
+    for g, want in zip(jax.tree_util.tree_leaves(played[1]), jax.tree_util.tree_leaves(last), strict=True):
+        np.testing.assert_array_equal(g, np.asarray(want))
 
 
 def test_evaluate_reports_each_epsilon_beside_greedy(full_run):

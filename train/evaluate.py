@@ -25,10 +25,17 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from train.checkpoint import CheckpointError
+from train.rundir import Paths
+
+if TYPE_CHECKING:
+    from jaxpong.core import Environment
+    from train.config import Config
+    from train.network import NatureQNetwork
 
 
 CHECKPOINTS = ("policy", "params", "best", "ema")
@@ -62,10 +69,8 @@ def parse_args(argv=None):
 def _locate(target: Path, which: str) -> tuple[Path, Path]:
     """(checkpoint file, config.json) for a run directory or a checkpoint inside one."""
     if target.is_dir():
-        if which == "policy":
-            which = "best" if (target / "checkpoints" / "best.npz").is_file() else "params"
-        ckpt = target / "checkpoints" / f"{which}.npz"
-        config = target / "config.json"
+        paths = Paths.of(target)
+        ckpt, config = getattr(paths, which), paths.config
     elif target.is_file():
         ckpt = target
         config = target.parent.parent / "config.json"
@@ -85,11 +90,11 @@ class Agent:
 
     checkpoint: Path
     meta: dict  # the checkpoint's own record: agent_steps, and eval_mean_score for best.npz
-    config: object  # train.config.Config
-    env: object
-    env_params: object
-    network: object
-    params: object
+    config: Config
+    env: Environment
+    env_params: Any  # the env's own params pytree (a wrapper's, e.g. AtariParams)
+    network: NatureQNetwork
+    params: Any  # the network's parameter pytree, as flax's init returns it
 
     def describe(self) -> str:
         """What is played, for the reader of a log: the file, and for a best evaluation its score."""

@@ -27,6 +27,7 @@ import numpy as np
 from train import checkpoint, distributed, metrics
 from train.checkpoint import CheckpointError, atomic_write
 from train.config import Config, add_arguments, from_args
+from train.rundir import Paths
 
 # None of them changes the trajectory (--devices only the order of floating-point sums): a run can
 # be resumed on another number of devices, as checkpoints hold whole (unsharded) arrays.
@@ -49,30 +50,6 @@ def parse_args(argv=None):
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per chunk instead)")
     distributed.add_arguments(parser)
     return parser.parse_args(argv)
-
-
-@dataclasses.dataclass(frozen=True)
-class Paths:
-    """Where a run directory keeps each of its records, so that no two places spell a name."""
-
-    root: Path
-    config: Path
-    metrics: Path
-    evals: Path
-    ema_evals: Path
-    snapshots: Path
-    plots: Path
-    latest: Path
-    best: Path
-    params: Path
-    ema: Path
-
-    @classmethod
-    def of(cls, root: Path) -> "Paths":
-        ckpt = root / "checkpoints"
-        return cls(root=root, config=root / "config.json", metrics=root / "metrics.csv", evals=root / "eval.csv",
-                   ema_evals=root / "eval_ema.csv", snapshots=root / "q_snapshots", plots=root / "plots",
-                   latest=ckpt / "latest.npz", best=ckpt / "best.npz", params=ckpt / "params.npz", ema=ckpt / "ema.npz")
 
 
 POPULATION_FILE = "population.json"  # in a population's directory: {"seeds": [...]}, one run directory per seed
@@ -277,11 +254,8 @@ class RunRecord:
                 "evaluations": len(self.evals.rows), "seconds": seconds}
 
     def finish(self, trainer, params) -> list[tuple[str, Path]]:
-        """Figures and the greedy-play GIF of the run's policy; the run's outputs as (label, path).
-        The policy a run hands over is its best greedy evaluation's parameters (``best.npz``),
-        ``params`` (the last) where it made none: in deterministic Pong the last parameters of
-        seeds 0-2 scored +16.8, -8.4 and +3.7 greedy on real ALE, their best evaluations' +20.3
-        to +21.0 (README, "Results on a 2-core CPU"). ``train.evaluate`` plays the same file."""
+        """Figures and the greedy-play GIF of the run's policy (``Paths.policy``, the file
+        ``train.evaluate`` plays too); the run's outputs as (label, path)."""
         from train import plots  # matplotlib: 1.3 s of a start on a 2-core CPU, needed only here at the end
 
         paths, config = self.paths, self.config
@@ -294,11 +268,12 @@ class RunRecord:
             outputs.append(("greedy evaluations of the EMA parameters", paths.ema_evals))
         outputs += [("Q snapshots (every episode)", paths.snapshots), ("checkpoint (resume)", paths.latest),
                     ("last parameters", paths.params)]
-        if paths.best.exists():
-            best = checkpoint.load_meta(paths.best)
+        policy = paths.policy
+        if policy != paths.params:
+            tree, best = checkpoint.load(policy, {"params": params})
             outputs.append((f"policy: best evaluation (greedy {best['eval_mean_score']:+.1f} at {best['agent_steps']:,})",
-                            paths.best))
-            params = checkpoint.load(paths.best, {"params": params})[0]["params"]
+                            policy))
+            params = tree["params"]
         if paths.ema.exists():
             outputs.append(("EMA of the parameters (--ema-decay)", paths.ema))
         outputs += [("figure", p) for p in figures]
