@@ -445,3 +445,22 @@ def test_evaluate_plays_the_average_and_names_a_run_without_one(full_run, ema_ru
     assert missing.returncode == 2
     assert f"checkpoint {plain / 'checkpoints' / 'ema.npz'} does not exist" in missing.stderr
     assert "--ema-decay" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_evaluate_names_what_a_run_directory_holds_when_its_policy_is_missing(ema_run, tmp_path, capsys):
+    """A directory kept with only its average (as ``results/pong-dqn-seed0-ema``) has no policy to
+    play by default: the error names the missing file and the ``--checkpoint`` that plays what is there."""
+    from train import evaluate
+
+    out, _ = ema_run
+    kept = tmp_path / "kept"
+    (kept / "checkpoints").mkdir(parents=True)
+    (kept / "config.json").write_text((out / "config.json").read_text())
+    (kept / "checkpoints" / "ema.npz").write_bytes((out / "checkpoints" / "ema.npz").read_bytes())
+    code, _, err = call_main(evaluate.main, [kept], capsys)
+    assert code == 2
+    assert err.strip() == (f"error: checkpoint {kept / 'checkpoints' / 'params.npz'} does not exist (nor does best.npz, "
+                           "the policy of a run that made an evaluation; the run directory holds ema.npz (--checkpoint ema))")
+    (kept / "checkpoints" / "ema.npz").unlink()
+    code, _, err = call_main(evaluate.main, [kept, "--checkpoint", "best"], capsys)
+    assert code == 2 and err.strip().endswith("best.npz does not exist (the run directory holds no checkpoint)")

@@ -79,9 +79,24 @@ def _locate(target: Path, which: str) -> tuple[Path, Path]:
     if not config.is_file():
         raise CheckpointError(f"no config.json for {target} (looked at {config})")
     if not ckpt.is_file():
-        hint = " (only a run trained with --ema-decay writes one, at each checkpoint)" if which == "ema" and target.is_dir() else ""
-        raise CheckpointError(f"checkpoint {ckpt} does not exist{hint}")
+        raise CheckpointError(f"checkpoint {ckpt} does not exist{_missing_hint(paths, which) if target.is_dir() else ''}")
     return ckpt, config
+
+
+def _missing_hint(paths: Paths, which: str) -> str:
+    """Why a run directory lacks ``which`` and what it does hold, e.g. a results directory kept
+    with only its average (``ema.npz``)."""
+    notes = []
+    if which == "ema":
+        notes.append("only a run trained with --ema-decay writes one, at each checkpoint")
+    if which == "policy":
+        notes.append(f"nor does {paths.best.name}, the policy of a run that made an evaluation")
+    held = [name for name in CHECKPOINTS[1:] if getattr(paths, name).is_file()]
+    if held:
+        notes.append("the run directory holds " + ", ".join(f"{name}.npz (--checkpoint {name})" for name in held))
+    else:
+        notes.append("the run directory holds no checkpoint")
+    return f" ({'; '.join(notes)})"
 
 
 @dataclasses.dataclass(frozen=True)
