@@ -92,6 +92,17 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
     policy = next(line for line in proc.stdout.splitlines() if line.strip().startswith("policy:"))
     assert policy.split()[-1] == str(out / "checkpoints" / "best.npz")
     assert f"greedy {best['eval_mean_score']:+.1f} at {best['agent_steps']:,})" in policy
+    assert proc.stdout.splitlines()[-1] == f"evaluate the policy: python -m train.evaluate {out} --backend ale --episodes 10"
+
+
+def test_the_summary_s_evaluate_command_plays_a_sticky_run_under_its_sticky_actions(tmp_path):
+    from train.config import Config
+    from train.run import Paths, evaluate_command
+
+    paths = Paths.of(tmp_path / "run")
+    assert evaluate_command(paths, Config(repeat_action_probability=0.25)) == (
+        f"python -m train.evaluate {paths.root} --backend ale --repeat-action-probability 0.25 --episodes 10")
+    assert evaluate_command(paths, Config()) == f"python -m train.evaluate {paths.root} --backend ale --episodes 10"
 
 
 def test_a_sigkilled_run_resumes_to_the_uninterrupted_run(ema_run, tmp_path):

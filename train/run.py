@@ -286,6 +286,14 @@ class RunRecord:
         return outputs
 
 
+def evaluate_command(paths: Paths, config: Config) -> str:
+    """The command that plays a finished run's policy on real ALE, in the sticky actions it trained
+    with (0.25 is ``ALE/Pong-v5``'s own): a sticky-trained agent is judged under them."""
+    sticky = config.repeat_action_probability
+    return (f"python -m train.evaluate {paths.root} --backend ale"
+            + (f" --repeat-action-probability {sticky:g}" if sticky > 0 else "") + " --episodes 10")
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -438,7 +446,7 @@ def run(args) -> int:
         print("outputs:")
         for label, path in outputs:
             print(f"  {label:<52} {path}")
-        print(f"evaluate the policy: python -m train.evaluate {record.paths.root} --backend ale --episodes 10")
+        print(f"evaluate the policy: {evaluate_command(record.paths, record.config)}")
     return 0
 
 if __name__ == "__main__":
