@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from jaxpong import env as raw
 from jaxpong import render
 from jaxpong.state import EnvParams, EnvState, initial_state
-from jaxpong.tree import select_tree  # noqa: F401  (re-exported for wrappers)
+from jaxpong.tree import RowPacking, select_tree  # noqa: F401  (select_tree re-exported for wrappers)
 
 
 class Environment:
@@ -128,7 +128,11 @@ def reset_from_table(env: Environment, key, params, table):
     not branch."""
     if table is None:
         return env.traced("initial")(key, params)
-    return jax.tree_util.tree_map(lambda t: t[env.reset_row(key)], table)
+    # The row is read from the table packed (``RowPacking``): a few reads, not one per leaf.
+    packing = RowPacking.of(table)
+    row = env.reset_row(key)
+    picked = packing.unpack(tuple(jax.lax.dynamic_index_in_dim(t, row, keepdims=True) for t in packing.pack(table)))
+    return jax.tree_util.tree_map(lambda x: x[0], picked)
 
 
 def deterministic_reset_table(env: Environment, params):

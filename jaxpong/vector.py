@@ -26,6 +26,7 @@ from flax import struct
 
 from jaxpong.core import Environment, reset_from_table, select_tree
 from jaxpong.sharding import Shards
+from jaxpong.tree import RowPacking
 
 
 @struct.dataclass
@@ -137,17 +138,24 @@ class VectorEnv:
 
     def _reset_from_table(self, key, params, table, done, obs, env_state):
         """Copy each ended env's reset row in, one env at a time: the work is the envs that ended
-        (their keys too: env i's key is drawn only when it ended, as ``initial`` would draw it)."""
+        (their keys too: env i's key is drawn only when it ended, as ``initial`` would draw it).
+        The loop writes the state packed (``RowPacking``): a few arrays instead of ~90 leaves."""
+        packing = RowPacking.of((obs, env_state))
 
-        def one(carry):
-            obs, env_state, left = carry
-            i = jnp.argmax(left)
-            fresh_obs, fresh_state = reset_from_table(self.env, self._env_keys(key)[i], params, table)
-            put = lambda x, v: jax.lax.dynamic_update_index_in_dim(x, v, i, 0)
-            return put(obs, fresh_obs), jax.tree_util.tree_map(put, env_state, fresh_state), left.at[i].set(False)
+        def reset_ended(_):
+            rows = packing.pack(table)  # row r: reset_from_table's outcome for reset_row r
 
-        obs, env_state, _ = jax.lax.while_loop(lambda c: c[2].any(), one, (obs, env_state, done))
-        return obs, env_state
+            def one(carry):
+                current, left = carry
+                i = jnp.argmax(left)
+                row = self.env.reset_row(self._env_keys(key)[i])
+                current = tuple(jax.lax.dynamic_update_index_in_dim(x, t[row], i, 0) for x, t in zip(current, rows))
+                return current, left.at[i].set(False)
+
+            current, _ = jax.lax.while_loop(lambda c: c[1].any(), one, (packing.pack((obs, env_state)), done))
+            return packing.unpack(current)
+
+        return jax.lax.cond(done.any(), reset_ended, lambda _: (obs, env_state), None)
 
     def transition(self, key, state: VectorState, actions, params):
         key_step, key_reset = jax.random.split(key)
