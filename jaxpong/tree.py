@@ -37,7 +37,12 @@ class RowPacking:
     @classmethod
     def of(cls, tree, small: int = 256) -> RowPacking:
         """The packing of ``tree``'s structure: leaves of at most ``small`` elements per row are packed."""
-        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        flat, treedef = jax.tree_util.tree_flatten_with_path(tree)
+        paths, leaves = [jax.tree_util.keystr(path) for path, _ in flat], [leaf for _, leaf in flat]
+        rows = {np.shape(leaf)[0] if np.ndim(leaf) else None for leaf in leaves}
+        if None in rows or len(rows) > 1:
+            found = ", ".join(f"{path or 'the tree'}: {np.shape(leaf)}" for path, leaf in zip(paths, leaves))
+            raise ValueError(f"RowPacking needs every leaf to have the same leading row axis; got shapes {found}")
         shapes = tuple(tuple(leaf.shape[1:]) for leaf in leaves)
         by_dtype: dict = {}
         alone = []

@@ -226,7 +226,8 @@ def test_bad_population_flags_give_one_clear_line(args, message, tmp_path, capsy
 def _agents(tmp_path, steps_latest, steps_next):
     """Two agents' checkpoint files: ``latest.npz`` at ``steps_latest[k]`` and, where not None,
     ``latest.next.npz`` at ``steps_next[k]``."""
-    from train.run import Paths, _next
+    from train.run import _next
+    from train.rundir import Paths
 
     runs = [Paths.of(tmp_path / f"seed{k}") for k in range(2)]
     for paths, old, new in zip(runs, steps_latest, steps_next):

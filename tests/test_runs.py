@@ -97,7 +97,8 @@ def test_a_tiny_run_leaves_every_artifact(full_run):
 
 def test_the_summary_s_evaluate_command_plays_a_sticky_run_under_its_sticky_actions(tmp_path):
     from train.config import Config
-    from train.run import Paths, evaluate_command
+    from train.rundir import Paths
+    from train.run import evaluate_command
 
     paths = Paths.of(tmp_path / "run")
     assert evaluate_command(paths, Config(repeat_action_probability=0.25)) == (
@@ -146,7 +147,8 @@ def test_a_resumed_run_evaluates_at_the_uninterrupted_run_s_steps(tmp_path):
     runs above evaluate every 2 chunks, where both rules agree.) The run loop's own pieces:
     ``RunRecord`` restored from a checkpoint's meta, and ``evaluation_due``."""
     from train.config import Config
-    from train.run import Paths, RunRecord, evaluation_due
+    from train.rundir import Paths
+    from train.run import RunRecord, evaluation_due
 
     config, chunk, target = Config(eval_every=300), 128, 1280
 
@@ -262,6 +264,25 @@ def test_a_broken_config_json_is_named_by_evaluate_and_resume(text, message, tmp
     assert f"--resume {run}: {run / 'config.json'} {message}" in err
 
 
+def test_evaluate_names_a_target_that_is_no_run_and_a_checkpoint_without_its_config(tmp_path, capsys):
+    from train import evaluate
+
+    code, _, err = call_main(evaluate.main, [tmp_path / "nowhere"], capsys)
+    assert code == 2
+    assert err.strip() == f"error: {tmp_path / 'nowhere'} is neither a run directory nor a checkpoint file"
+    loose = tmp_path / "loose" / "checkpoints" / "params.npz"
+    loose.parent.mkdir(parents=True)
+    loose.write_bytes(b"")
+    code, _, err = call_main(evaluate.main, [loose], capsys)
+    assert code == 2
+    assert err.strip() == f"error: no config.json for {loose} (looked at {tmp_path / 'loose' / 'config.json'})"
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    code, _, err = call_main(evaluate.main, [bare], capsys)
+    assert code == 2
+    assert err.strip() == f"error: no config.json for {bare} (looked at {bare / 'config.json'})"
+
+
 def test_evaluate_prints_scores_and_the_mean_line(full_run):
     out, _ = full_run
     ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2"],
@@ -315,7 +336,8 @@ def test_the_end_of_run_gif_plays_the_policy(full_run, tmp_path, monkeypatch):
     from train import checkpoint, play
     from train.config import Config
     from train.evaluate import load_agent
-    from train.run import Paths, RunRecord
+    from train.rundir import Paths
+    from train.run import RunRecord
 
     out, _ = full_run
     copy = tmp_path / "copy"

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxpong.tree import RowPacking
 
@@ -49,3 +50,11 @@ def test_a_row_written_packed_is_the_row_of_the_tree():
     for a, s, t in zip(jax.tree_util.tree_leaves(written), jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(table)):
         np.testing.assert_array_equal(a[1], t[4])
         np.testing.assert_array_equal(a[::2], s[::2])
+
+
+def test_a_leaf_without_the_shared_row_axis_is_named():
+    tree = _tree(4)
+    with pytest.raises(ValueError, match=r"same leading row axis; got shapes .*\['x'\]: \(\)"):
+        RowPacking.of({**tree, "x": jnp.int32(3)})
+    with pytest.raises(ValueError, match=r"\['flag'\]: \(3,\)"):
+        RowPacking.of({**tree, "flag": jnp.zeros(3, bool)})

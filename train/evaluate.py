@@ -68,19 +68,20 @@ def parse_args(argv=None):
 
 def _locate(target: Path, which: str) -> tuple[Path, Path]:
     """(checkpoint file, config.json) for a run directory or a checkpoint inside one."""
-    if target.is_dir():
-        paths = Paths.of(target)
-        ckpt, config = getattr(paths, which), paths.config
-    elif target.is_file():
-        ckpt = target
+    if target.is_file():
         config = target.parent.parent / "config.json"
-    else:
+        if not config.is_file():
+            raise CheckpointError(f"no config.json for {target} (looked at {config})")
+        return target, config
+    if not target.is_dir():
         raise CheckpointError(f"{target} is neither a run directory nor a checkpoint file")
-    if not config.is_file():
-        raise CheckpointError(f"no config.json for {target} (looked at {config})")
+    paths = Paths.of(target)
+    if not paths.config.is_file():
+        raise CheckpointError(f"no config.json for {target} (looked at {paths.config})")
+    ckpt = getattr(paths, which)
     if not ckpt.is_file():
-        raise CheckpointError(f"checkpoint {ckpt} does not exist{_missing_hint(paths, which) if target.is_dir() else ''}")
-    return ckpt, config
+        raise CheckpointError(f"checkpoint {ckpt} does not exist{_missing_hint(paths, which)}")
+    return ckpt, paths.config
 
 
 def _missing_hint(paths: Paths, which: str) -> str:
