@@ -55,6 +55,7 @@ import numpy as np
 import jaxpong
 from jaxpong.vector import VectorEnv
 from jaxpong.wrappers import AtariEnv, AtariParams, AtariPreprocessing, FrameStackObservation
+import op_trace
 from harness import consume, interleave, summary
 from machine import cpu_model, git_rev
 
@@ -359,39 +360,6 @@ def profile_components(num_envs: int, num_steps: int, repeats: int):
     return rows
 
 
-def _hlo_sources(hlo_text: str) -> dict:
-    """HLO instruction name -> ``"op (file:line function)"`` from a compiled module's text (its
-    op_name metadata and the innermost frame of its stack_frame_id)."""
-    import re
-
-    section, files, funcs, locs, frames = None, {}, {}, {}, {}
-    for line in hlo_text.splitlines():
-        if line in ("FileNames", "FunctionNames", "FileLocations", "StackFrames"):
-            section = line
-            continue
-        if section and line and line[0].isdigit():
-            key, _, rest = line.partition(" ")
-            if section == "FileNames":
-                files[key] = os.path.basename(rest.strip('"'))
-            elif section == "FunctionNames":
-                funcs[key] = rest.strip('"')
-            elif section == "FileLocations":
-                m = re.search(r"file_name_id=(\d+) function_name_id=(\d+) line=(\d+)", rest)
-                if m:
-                    locs[key] = f"{files.get(m[1], '?')}:{m[3]} {funcs.get(m[2], '?')}"
-            elif section == "StackFrames":
-                m = re.search(r"file_location_id=(\d+)", rest)
-                if m:
-                    frames[key] = locs.get(m[1], "?")
-            continue
-        section = None if not line or not line[0].isdigit() else section
-    out = {}
-    for m in re.finditer(r"%?([\w.\-]+) = [^\n]*?metadata=\{op_name=\"([^\"]*)\"(?: stack_frame_id=(\d+))?", hlo_text):
-        op = m[2].split("/")[-1]
-        out[m[1]] = f"{op} ({frames.get(m[3], '?')})" if m[3] else op
-    return out
-
-
 TRACE_CATEGORIES = (  # (category, substrings of the op's source), first match wins
     ("loop/cond thunks (frame-skip scan, reset loop)", ("while (", "cond (")),
     ("sparse resize: windows drawn and resized (pooled.py, resize.py)", ("pooled.py", "resize.py", "render.py")),
@@ -404,50 +372,16 @@ TRACE_CATEGORIES = (  # (category, substrings of the op's source), first match w
 
 def trace_categories(rows):
     """``{category: seconds}`` over trace rows (see ``TRACE_CATEGORIES``; the rest is 'other ops')."""
-    out = {c: 0.0 for c, _ in TRACE_CATEGORIES}
-    out["other ops"] = 0.0
-    for _, _, secs, src in rows:
-        cat = next((c for c, keys in TRACE_CATEGORIES if any(k in src for k in keys)), "other ops")
-        out[cat] += secs
-    return out
+    return op_trace.by_category(rows, TRACE_CATEGORIES)
 
 
 def trace_profile(env, params, num_envs: int, num_steps: int, top: int | None = None):
-    """Per-HLO-op time of one compiled VectorEnv rollout call from a ``jax.profiler`` trace (XLA:CPU
-    emits one event per thunk: a fusion, a copy, a loop's condition...). Returns
-    ``(wall_s, rows)`` with rows ``(name, calls, total_s, source)``, the most expensive first."""
-    import collections
-    import glob
-    import gzip
-    import json
-    import shutil
-    import tempfile
-
+    """Per-HLO-op time of one compiled VectorEnv rollout call (``op_trace.op_times``)."""
     venv, rollout = make_vector_rollout(env, params, num_envs, num_steps)
     _, state = jax.jit(venv.initial)(jax.random.key(0), params)
     compiled = jax.jit(rollout).lower(jax.random.key(0), state).compile()
-    sources = _hlo_sources(compiled.as_text())
     state, *_ = jax.block_until_ready(compiled(jax.random.key(1), state))
-    tmp = tempfile.mkdtemp(prefix="jaxpong_trace_")
-    try:
-        with jax.profiler.trace(tmp, create_perfetto_trace=True):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(jax.random.key(2), state))
-            wall = time.perf_counter() - t0
-        path = glob.glob(os.path.join(tmp, "**", "perfetto_trace.json.gz"), recursive=True)
-        if not path:
-            return wall, []
-        with gzip.open(path[0]) as f:
-            data = json.load(f)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    events = data["traceEvents"] if isinstance(data, dict) else data
-    total, calls = collections.Counter(), collections.Counter()
-    for e in events:
-        if e.get("ph") == "X" and e.get("name") in sources:
-            total[e["name"]] += e["dur"] * 1e-6
-            calls[e["name"]] += 1
-    rows = [(name, calls[name], t, sources[name]) for name, t in total.most_common(top)]
+    wall, rows, _ = op_trace.op_times(compiled, jax.random.key(2), state, top=top)
     return wall, rows
 
 

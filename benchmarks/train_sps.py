@@ -2,13 +2,14 @@
 (``train.loop.make_train``: jaxpong env, replay buffer, acting and updates in one jitted
 ``lax.scan`` chunk) against a CleanRL-style loop (PyTorch DQN + EnvPool ``Pong-v5``).
 
-Both learn at the same replay ratio: one update of batch 32 every ``--train-every`` vector steps,
+Both learn at the same replay ratio from the same batch: one update of ``--batch-size`` transitions
+(default: the trainer's, ``Config.batch_size``, 64) every ``--train-every`` vector steps,
 i.e. one update per ``8 x train_every`` transitions (``--train-every 4``: one update per 4 vector
 env steps as in CleanRL's ``train_frequency=4`` counted in vector steps, 1 per 32 transitions;
-``--train-every 1``: this project's default, 1 per 8 transitions). The update is the same in both
+``--train-every 2``: ``train.run``'s default, 1 per 16 transitions). The update is the same in both
 (Nature CNN, Double DQN targets, Huber, Adam, clip 10: ``update_step.make_torch_dqn`` for torch).
 
-jaxpong: ``make_train(Config(num_envs=8, chunk_steps=C, buffer_size=B, learning_starts=0,
+jaxpong: ``make_train(Config(num_envs=8, chunk_steps=C, buffer_size=B, batch_size=N, learning_starts=0,
 train_every=T, dueling=False))``, the Nature network as on the torch side; ``init``; two warm-up ``run_chunk`` calls (the first compiles; their times are
 printed), then timed calls with ``jax.block_until_ready``. The updates actually made are counted
 from ``state.updates``.
@@ -18,7 +19,7 @@ skip 4, 84x84 gray, stack 4, noop 30; CleanRL's envpool settings ``episodic_life
 reward_clip=True``), per vector step: the online network's Q for the 8 observations (always
 computed), epsilon-greedy (epsilon 0.05 after warm-up, drawn per env), ``envs.step``, the 8
 transitions written to a numpy replay buffer (obs and next_obs stored, as CleanRL's
-``ReplayBuffer``), and every ``T`` steps an update on 32 uniformly sampled transitions (1-step
+``ReplayBuffer``), and every ``T`` steps an update on ``--batch-size`` uniformly sampled transitions (1-step
 Double DQN targets: the same network work as jaxpong's 3-step ones); a hard target copy every
 1000 updates. The buffer is pre-filled with ``--prefill`` random-action transitions before timing.
 Torch runs with ``--torch-threads`` (default: nproc and 1, the faster is the reference: on a
@@ -58,6 +59,8 @@ def parse_args(argv=None):
     p.add_argument("--num-envs", type=int, default=8)
     p.add_argument("--train-every", type=int, nargs="+", default=[4, 1], help="vector steps per update (one setting per value)")
     p.add_argument("--updates-per-chunk", type=int, default=32, help="jaxpong chunk_steps = this x train_every")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="transitions per update, both sides (default: the trainer's Config.batch_size)")
     p.add_argument("--buffer-size", type=int, default=20_000, help="replay capacity in transitions (both sides)")
     p.add_argument("--prefill", type=int, default=2_000, help="CleanRL-style: random transitions before timing")
     p.add_argument("--rounds", type=int, default=4)
@@ -98,17 +101,20 @@ from train.config import Config  # noqa: E402
 from train.loop import make_train  # noqa: E402
 from train.network import NatureQNetwork  # noqa: E402
 
+if ARGS is not None and ARGS.batch_size is None:  # the trainer's own batch (read after XLA_FLAGS is set)
+    ARGS.batch_size = Config().batch_size
+
 GAMMA = 0.99
 
 
 class JaxpongVariant:
-    def __init__(self, name, num_envs, train_every, chunk_steps, buffer_size, learning_starts=0, network=None,
-                 dueling=False, ema_decay=0.0):
+    def __init__(self, name, num_envs, train_every, chunk_steps, buffer_size, batch_size, learning_starts=0,
+                 network=None, dueling=False, ema_decay=0.0):
         """``network``: a replacement for ``train.network.NatureQNetwork`` (same constructor), patched
         into ``train.loop`` while the trainer is built (to measure a proposed network end to end)."""
         self.name = name
         self.config = Config(num_envs=num_envs, chunk_steps=chunk_steps, buffer_size=buffer_size,
-                             learning_starts=learning_starts, train_every=train_every, gif_frames=0,
+                             batch_size=batch_size, learning_starts=learning_starts, train_every=train_every, gif_frames=0,
                              dueling=dueling, ema_decay=ema_decay)
         original = train_loop.NatureQNetwork
         try:
@@ -168,7 +174,7 @@ def make_envs(num_envs, use_envpool):
 class CleanRLVariant:
     """The CleanRL-style DQN loop; one instance per torch thread count (envs shared)."""
 
-    def __init__(self, name, envs, num_actions, train_every, buffer_size, prefill, threads, do_updates=True):
+    def __init__(self, name, envs, num_actions, train_every, buffer_size, batch_size, prefill, threads, do_updates=True):
         import torch
 
         self.name, self.torch, self.threads = name, torch, threads
@@ -178,7 +184,7 @@ class CleanRLVariant:
         self.online, self.target, _, self.update = make_torch_dqn(num_actions)
         n = envs.num_envs if hasattr(envs, "num_envs") else len(envs.envs)
         self.n = n
-        self.size = buffer_size
+        self.size, self.batch_size = buffer_size, batch_size
         self.rb_obs = np.zeros((buffer_size, 4, 84, 84), np.uint8)
         self.rb_next = np.zeros((buffer_size, 4, 84, 84), np.uint8)
         self.rb_act = np.zeros(buffer_size, np.int64)
@@ -200,9 +206,9 @@ class CleanRLVariant:
         self.pos = (self.pos + self.n) % self.size
         self.full = self.full or self.pos < self.n
 
-    def sample(self, batch_size=32):
+    def sample(self):
         t = self.torch
-        idx = self.rng.integers(0, self.size if self.full else self.pos, batch_size)
+        idx = self.rng.integers(0, self.size if self.full else self.pos, self.batch_size)
         return (t.from_numpy(self.rb_obs[idx]), t.from_numpy(self.rb_next[idx]), t.from_numpy(self.rb_act[idx]),
                 t.from_numpy(self.rb_rew[idx]), t.from_numpy(GAMMA * (1.0 - self.rb_done[idx])))
 
@@ -245,34 +251,34 @@ def timed_chunks(variant, updates: dict):
 
 def run_setting(args, train_every, envs, num_actions):
     chunk_steps = args.updates_per_chunk * train_every
-    print(f"\n== train_every {train_every}: one update (batch 32) per {train_every} vector steps "
+    print(f"\n== train_every {train_every}: one update (batch {args.batch_size}) per {train_every} vector steps "
           f"= per {train_every * args.num_envs} transitions; jaxpong chunk_steps {chunk_steps}", flush=True)
     variants = []
-    v = JaxpongVariant("jaxpong", args.num_envs, train_every, chunk_steps, args.buffer_size)
+    v = JaxpongVariant("jaxpong", args.num_envs, train_every, chunk_steps, args.buffer_size, args.batch_size)
     print(f"  jaxpong: {v.describe_warmup()}", flush=True)
     variants.append(v)
     for th in args.torch_threads:
-        variants.append(CleanRLVariant(f"cleanrl-torch{th}t", envs, num_actions, train_every, args.buffer_size,
+        variants.append(CleanRLVariant(f"cleanrl-torch{th}t", envs, num_actions, train_every, args.buffer_size, args.batch_size,
                                        args.prefill, th))
     if not args.no_before:
-        v = JaxpongVariant("jaxpong patch-conv", args.num_envs, train_every, chunk_steps, args.buffer_size,
+        v = JaxpongVariant("jaxpong patch-conv", args.num_envs, train_every, chunk_steps, args.buffer_size, args.batch_size,
                            network=functools.partial(NatureQNetwork, convs=LAYER_MIXES["patch"]))
         print(f"  jaxpong patch-conv: {v.describe_warmup()}", flush=True)
         variants.append(v)
-    v = JaxpongVariant("jaxpong dueling", args.num_envs, train_every, chunk_steps, args.buffer_size, dueling=True)
+    v = JaxpongVariant("jaxpong dueling", args.num_envs, train_every, chunk_steps, args.buffer_size, args.batch_size, dueling=True)
     print(f"  jaxpong dueling: {v.describe_warmup()}", flush=True)
     variants.append(v)
     if args.ema_decay:
-        v = JaxpongVariant("jaxpong dueling ema", args.num_envs, train_every, chunk_steps, args.buffer_size,
+        v = JaxpongVariant("jaxpong dueling ema", args.num_envs, train_every, chunk_steps, args.buffer_size, args.batch_size,
                            dueling=True, ema_decay=args.ema_decay)
         print(f"  jaxpong dueling ema (--ema-decay {args.ema_decay}): {v.describe_warmup()}", flush=True)
         variants.append(v)
     if not args.no_breakdown:
-        v = JaxpongVariant("jaxpong no-update", args.num_envs, train_every, chunk_steps, args.buffer_size,
+        v = JaxpongVariant("jaxpong no-update", args.num_envs, train_every, chunk_steps, args.buffer_size, args.batch_size,
                            learning_starts=10**9)
         print(f"  jaxpong no-update: {v.describe_warmup()}", flush=True)
         variants.append(v)
-        variants.append(CleanRLVariant("cleanrl no-update", envs, num_actions, train_every, args.buffer_size,
+        variants.append(CleanRLVariant("cleanrl no-update", envs, num_actions, train_every, args.buffer_size, args.batch_size,
                                        args.prefill, 1, do_updates=False))
     results = {}
     for r in range(args.rounds):
