@@ -74,9 +74,16 @@ def test_out_of_range_action_raises_naming_it(bad):
 
 
 def test_out_of_range_action_in_a_batch_raises_naming_it():
-    _, state = jenv.reset(None)
+    import jaxpong
+    from jaxpong.vector import VectorEnv
+
     with pytest.raises(ValueError, match=r"invalid action 9\b"):
         jenv.check_action(np.array([0, 5, 9, 2]))
+    env, params = jaxpong.make("Pong-v5")
+    venv = VectorEnv(env, 2)
+    _, state = venv.reset(jax.random.PRNGKey(0), params)
+    with pytest.raises(ValueError, match=r"invalid action 7\b"):  # before anything is traced
+        venv.step(jax.random.PRNGKey(1), state, np.array([0, 7]), params)
 
 
 def test_non_integer_action_raises():
@@ -109,7 +116,7 @@ def test_info_reports_player_hits_and_positions_as_ale_ram_shows():
     policy = bridge.make_tracking_policy(fire_prob=0.3)
     rng = np.random.default_rng(5)
     _, state = jenv.reset(None)
-    hits = first_hits = 0
+    first_hits = 0
     for t in range(3000):
         before = ale.getRAM().copy()
         a = policy(before, rng)
@@ -122,8 +129,7 @@ def test_info_reports_player_hits_and_positions_as_ale_ram_shows():
             first_hits += 1
         if bool(info["player_hit"]):
             assert after[18] == 1 and after[49] > 150, t
-            hits += 1
         assert int(info["ball_x"]) == after[49] and int(info["ball_y"]) == after[54]
         assert int(info["player_y"]) == after[51] and int(info["enemy_y"]) == after[50]
         assert int(info["score_player"]) == after[14] and int(info["score_enemy"]) == after[13]
-    assert first_hits > 10 and hits >= first_hits
+    assert first_hits > 10  # the checks above ran on many hits

@@ -9,7 +9,7 @@ import pytest
 
 from env import ale as bridge
 from jaxpong import env as jenv
-from jaxpong.state import PADDLE_DEFAULT, initial_state
+from jaxpong.state import PADDLE_DEFAULT
 
 
 def _assert_identical(result):
@@ -25,7 +25,7 @@ def test_reset_observation_and_state_match_ale():
     obs, state = jenv.reset(jax.random.PRNGKey(0))
     np.testing.assert_array_equal(np.asarray(obs), ale.getScreenRGB())
     from_ale = bridge.state_from_ale(ale, PADDLE_DEFAULT, fire_latch=False)
-    for name, ours in vars(initial_state()).items():
+    for name, ours in vars(state).items():
         assert int(getattr(from_ale, name)) == int(ours), name
 
 
@@ -70,6 +70,20 @@ def test_game_timeout_and_attract_mode_match_ale():
         "random", frames=3000, seed=0, whole_episodes=False, prepare=_time_out_soon
     )
     _assert_identical(result)
+    # That those frames are the time-out and attract mode, as ALE itself shows: RAM[16] bit 7 (a
+    # game in progress) cleared for good, and RAM[10] (the attract colour offset) ticking.
+    env, ale = bridge.make_ale(seed=0)
+    action_set = bridge.ale_action_set(env)
+    _time_out_soon(ale)
+    rng = np.random.default_rng(0)
+    game_on, offsets = [], []
+    for _ in range(3000):
+        ale.act(action_set[int(rng.integers(6))])
+        ram = ale.getRAM()
+        game_on.append(bool(ram[16] & 0x80))
+        offsets.append(int(ram[10]))
+    assert not any(game_on[10:]), "the game timer did not end the game"
+    assert len(set(offsets)) >= 11, f"attract colour offsets seen: {sorted(set(offsets))}"
 
 
 def test_truncation_matches_ale():
@@ -102,7 +116,8 @@ def test_after_game_over_state_and_frame_stay_as_ale():
         ale.act(action_set[0])
         state, *_ = step(state, 0, jenv.default_params())
         frames += 1
-    assert bool(state.game_over) and frames == 3056
+        assert bool(state.game_over) == ale.game_over(), frames  # ends on ALE's frame, not after
+    assert frames == 3056  # ALE's count
     frozen = np.asarray(jenv.render(state))
     for a in range(6):
         assert ale.act(action_set[a]) == 0

@@ -179,7 +179,8 @@ def test_sticky_actions_follow_the_seed():
 
     np.testing.assert_array_equal(sticky(3), sticky(3))
     assert not np.array_equal(sticky(3), sticky(4))
-    assert 0 < sticky(3).sum() < 80
+    # 80 draws (20 steps of 4 frames) at p = 0.25: 20 expected, sd 3.9; within 4 sd
+    assert 5 <= sticky(3).sum() <= 35
 
 
 # --- frames, infos and the ale surface against live ALE ----------------------------------------------

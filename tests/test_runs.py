@@ -434,6 +434,39 @@ def test_the_average_is_evaluated_and_saved_beside_the_parameters(ema_run):
     assert str(out / "eval_ema.csv") in proc.stdout
 
 
+def test_the_evaluation_plays_the_parameters_then_their_average(ema_run, tmp_path, monkeypatch, capsys):
+    """``eval.csv``'s games are played by the parameters and ``eval_ema.csv``'s by the average: a
+    copy of the tiny run, resumed for one more chunk in this process, hands its end-of-run
+    evaluation ``params.npz``'s leaves and then ``ema.npz``'s, as the checkpoint after it holds them."""
+    import shutil
+
+    from train import play
+    from train.run import main
+
+    out, _ = ema_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    handed = []
+    real = play.make_player
+
+    def recording_player(*args, **kwargs):
+        player = real(*args, **kwargs)
+        return lambda params, seed, *rest: handed.append(jax.device_get(params)) or player(params, seed, *rest)
+
+    monkeypatch.setattr(play, "make_player", recording_player)
+    code, _, err = call_main(main, ["--resume", copy, "--total-steps", "896", "--no-progress"], capsys)
+    assert code == 0, err
+    assert len(handed) == 2 and len(_csv(copy / "eval.csv")) == len(_csv(copy / "eval_ema.csv")) == 4
+    for played, saved in zip(handed, ("params.npz", "ema.npz"), strict=True):
+        leaves = _leaves(copy / "checkpoints" / saved)
+        got = {jax.tree_util.keystr(path): leaf for path, leaf in jax.tree_util.tree_flatten_with_path({"params": played})[0]}
+        assert got.keys() == leaves.keys()
+        for name, leaf in got.items():
+            np.testing.assert_array_equal(leaf, leaves[name], err_msg=f"{saved} {name}")
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(handed[0]),
+                                                          jax.tree_util.tree_leaves(handed[1])))
+
+
 def test_the_average_after_one_update_is_decay_old_plus_rest_new(ema_run):
     """One chunk from the EMA run's initial state moved one vector step on: its 64 vector steps end
     at vector step 64, the first with 128 agent steps (learning starts) behind it, so the chunk
@@ -474,6 +507,8 @@ def test_evaluate_plays_the_average_and_names_a_run_without_one(full_run, ema_ru
     played = evaluate(ema)
     assert played.returncode == 0, played.stderr
     assert "over 2 episodes" in played.stdout
+    assert [line for line in played.stderr.splitlines() if line.startswith("playing ")] == [
+        f"playing {ema / 'checkpoints' / 'ema.npz'} (agent step 768)"]
     missing = evaluate(plain)
     assert missing.returncode == 2
     assert f"checkpoint {plain / 'checkpoints' / 'ema.npz'} does not exist" in missing.stderr

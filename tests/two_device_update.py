@@ -1,7 +1,8 @@
 """Run by tests/test_distributed.py in a subprocess with 2 forced CPU devices: the trainer's update
 (its network, make_update, Adam) from the same parameters on the same batches, unsharded and split
 across 2 devices. Prints JSON: per update, the loss of each, and the largest difference of the
-gradients (relative to their largest entry) and of the parameters after the update."""
+gradients (relative to their largest entry) and of the parameters after the update, and how far
+the update moved the parameters."""
 
 import json
 import os
@@ -43,7 +44,9 @@ def main(updates: int) -> None:
         loss_of = make_loss(network.apply, config.double_dqn, config.huber_delta)
 
         def step(params, target, opt_state, batch):
-            # The gradient itself, for the comparison: what the update averages before Adam.
+            # The gradient of the loss on this device's slice, averaged across devices as make_update
+            # averages it (Shards.take, Shards.mean): a check of the slicing and the mean themselves.
+            # Whether make_update applies that average is what the parameters after it show.
             grads = jax.grad(lambda p: loss_of(p, target, jax.tree_util.tree_map(shards.take, batch))[0])(params)
             params, opt_state, loss, _ = update(params, target, opt_state, batch)
             return params, opt_state, loss, shards.mean(grads)
@@ -60,12 +63,14 @@ def main(updates: int) -> None:
     for batch in batches(updates, config.batch_size, 3):
         p1, o1, loss1, g1 = one(state1[0], target, state1[1], batch)
         p2, o2, loss2, g2 = two(state2[0], target, state2[1], batch)
-        g1, g2, q1, q2 = jax.device_get((g1, g2, p1, p2))
+        g1, g2, q1, q2, before = jax.device_get((g1, g2, p1, p2, state1[0]))
         report.append({
             "loss_one": float(loss1), "loss_two": float(loss2),
             "grad_rel": max(float(np.max(np.abs(a - b)) / max(np.max(np.abs(a)), 1e-30))
                             for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2))),
             "param_diff": max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree.leaves(q1), jax.tree.leaves(q2))),
+            # How far the 1-device update moved a parameter (Adam: about the learning rate).
+            "param_step": max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree.leaves(q1), jax.tree.leaves(before))),
         })
         # Both go on from the 1-device result: each update is compared from the same state.
         state1, state2 = (p1, o1), (p1, o1)
