@@ -220,6 +220,26 @@ def test_bad_input_gives_one_clear_line(args, message, tmp_path, capsys):
     assert not (tmp_path / "x").exists()  # refused before anything was written
 
 
+def test_an_out_that_cannot_hold_a_new_run_is_refused_by_name(tmp_path, capsys):
+    """A directory with someone's files in it, a file, and a path under a file: one line each, and
+    nothing of theirs touched."""
+    from train.run import main
+
+    used, a_file = tmp_path / "used", tmp_path / "a_file"
+    used.mkdir()
+    (used / "notes.txt").write_text("mine")
+    a_file.write_text("mine")
+    for out, message in [
+        (used, f"error: --out {used} already exists and is not empty; pick another directory or --resume it"),
+        (a_file, f"error: --out {a_file} is a file, not a directory; pick another path"),
+        (a_file / "run", f"error: --out {a_file / 'run'}: cannot create the directory (Not a directory)"),
+    ]:
+        code, _, err = call_main(main, ["--out", out], capsys)
+        assert (code, err.strip()) == (2, message)
+    assert [p.name for p in used.iterdir()] == ["notes.txt"]
+    assert (used / "notes.txt").read_text() == a_file.read_text() == "mine"
+
+
 def test_the_command_reports_bad_input_in_one_line(tmp_path):
     """The real entry point, ``python -m train.run``: the cases above, in a process of its own."""
     proc = _train("--num-envs", "0", "--out", str(tmp_path / "x"), check=False)

@@ -43,3 +43,17 @@ def test_sweep_runs_configs_by_seeds_and_tables_the_time_to_the_target(tmp_path,
     bad = subprocess.run([sys.executable, "-m", "train.sweep", "--out", str(out), "--", "--seed", "3"],
                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--seed is set by the sweep" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_sweep_out_that_is_a_file_or_under_one_is_refused_by_name(tmp_path, capsys):
+    from train import sweep
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("mine")
+    for out, message in [
+        (a_file, f"error: --out {a_file} is a file, not a directory; pick another path"),
+        (a_file / "sweep", f"error: --out {a_file / 'sweep'}: cannot create the directory (Not a directory)"),
+    ]:
+        code, _, err = call_main(sweep.main, ["--out", out, "--config", "a=--devices 1"], capsys)
+        assert (code, err.strip()) == (1, message)
+    assert a_file.read_text() == "mine"

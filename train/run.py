@@ -83,9 +83,14 @@ def _new_run(args) -> tuple[Path, list[Paths], list[Config], bool]:
     else:
         configs, runs = [config], [Paths.of(root)]
     if distributed.is_writer():
-        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        if root.exists() and not root.is_dir():
+            raise RunError(f"--out {root} is a file, not a directory; pick another path")
+        if root.exists() and any(root.iterdir()):
             raise RunError(f"--out {root} already exists and is not empty; pick another directory or --resume it")
-        root.mkdir(parents=True, exist_ok=True)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RunError(f"--out {root}: cannot create the directory ({e.strerror})") from None
         if population:
             atomic_write(root / POPULATION_FILE, lambda f: f.write(json.dumps({"seeds": seeds}).encode()))
         for paths, cfg in zip(runs, configs):

@@ -214,7 +214,12 @@ def run_population(label, flags, seeds, config_dir: Path, common) -> bool:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    if args.out.exists() and not args.out.is_dir():
+        raise SystemExit(f"error: --out {args.out} is a file, not a directory; pick another path")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SystemExit(f"error: --out {args.out}: cannot create the directory ({e.strerror})") from None
     launch = run_population if args.vmap else run_sequentially
     try:
         for label, flags in args.configs:
