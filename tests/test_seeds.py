@@ -85,6 +85,20 @@ def test_seeds_refuses_two_runs_of_one_seed_and_directories_that_are_not_runs(tm
     with pytest.raises(SystemExit):
         seeds.main([str(a), "--figure", str(tmp_path / "seeds.pdf")])
     assert "must name a .png file" in capsys.readouterr().err
+    # A figure that cannot be written is refused before the table is printed.
+    c, a_file = _run_dir(tmp_path, "c", 1, [(5.0, -21.0)]), tmp_path / "a_file"
+    a_file.write_text("mine")
+    assert seeds.main([str(c), "--figure", str(a_file / "seeds.png")]) == 2
+    printed = capsys.readouterr()
+    assert printed.out == ""
+    assert printed.err == f"error: --figure {a_file / 'seeds.png'}: {a_file} is a file, not a directory\n"
+    assert seeds.main([str(c), "--figure", str(a_file / "x" / "seeds.png")]) == 2
+    assert capsys.readouterr().err == (f"error: --figure {a_file / 'x' / 'seeds.png'}: cannot create its directory "
+                                       f"{a_file / 'x'} (Not a directory)\n")
+    (tmp_path / "folder.png").mkdir()
+    assert seeds.main([str(c), "--figure", str(tmp_path / "folder.png")]) == 2
+    assert capsys.readouterr().err == f"error: --figure {tmp_path / 'folder.png'} is a directory; name a .png file\n"
+    assert a_file.read_text() == "mine"
 
 
 def test_seeds_cli_error_is_one_line_without_a_traceback(tmp_path):

@@ -62,12 +62,26 @@ def seeds_of(runs: list[Path], evals_file: str = "eval.csv") -> dict[int, Path]:
     return by_seed
 
 
+def _check_figure_path(path: Path) -> None:
+    """Refuses a ``--figure`` that cannot be written before the table is printed, not after."""
+    if path.is_dir():
+        raise ValueError(f"--figure {path} is a directory; name a .png file")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise ValueError(f"--figure {path}: {path.parent} is a file, not a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"--figure {path}: cannot create its directory {path.parent} ({e.strerror})") from None
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         evals_file = EVALS_FILE[args.parameters]
         by_seed = seeds_of(args.runs, evals_file)
         rows = [summarize(args.label, seed, run, args.target, evals_file) for seed, run in by_seed.items()]
+        if args.figure is not None:
+            _check_figure_path(args.figure)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
