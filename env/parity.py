@@ -36,6 +36,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"--frames must be >= 1, got {args.frames}")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0 (numpy's seeds are non-negative), got {args.seed}")
 
     print(f"{'policy':<10} {'episodes':>8} {'frames':>9} {'identical':>10} {'first divergence':>17}  seconds")
     all_identical = True

@@ -133,3 +133,16 @@ def test_after_game_over_state_and_frame_stay_as_ale():
 def test_long_parity_sweep(policy, seed):
     """Several whole episodes per policy; the plain tracking policy plays 108,000-frame games."""
     _assert_identical(bridge.run_side_by_side(policy, frames=30_000, seed=seed))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--frames", "0"], "--frames must be >= 1, got 0"),
+    (["--seed", "-1"], "--seed must be >= 0 (numpy's seeds are non-negative), got -1"),
+])
+def test_the_parity_report_refuses_bad_flags_by_name(args, message, capsys):
+    from env import parity
+
+    with pytest.raises(SystemExit) as exit_:
+        parity.main(args)
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == f"python -m env.parity: error: {message}"

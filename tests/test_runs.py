@@ -399,6 +399,19 @@ def test_evaluate_reports_each_epsilon_beside_greedy(full_run):
     assert bad.returncode == 2 and "--epsilon must be in [0, 1], got 1.5" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["--epsilon", "-0.1"], "--epsilon must be in [0, 1], got -0.1"),
+    (["--repeat-action-probability", "2"], "--repeat-action-probability must be in [0, 1], got 2.0"),
+    (["--seed", "-1"], "--seed must be >= 0 (ALE's and numpy's seeds are non-negative), got -1"),
+])
+def test_evaluate_refuses_bad_flags_by_name(args, message, tmp_path, capsys):
+    from train import evaluate
+
+    code, out, err = call_main(evaluate.main, [tmp_path, *args], capsys)
+    assert code == 2 and out == "" and err.strip().splitlines()[-1] == f"python -m train.evaluate: error: {message}"
+
+
 def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run):
     """Real ALE gets the run's ``--max-num-frames-per-episode``, so both backends play the same
     game length and a game ALE cuts off is reported as unfinished, not as a result."""

@@ -58,6 +58,8 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.seed < 0:
+        p.error(f"--seed must be >= 0 (ALE's and numpy's seeds are non-negative), got {args.seed}")
     for eps in args.epsilon:
         if not 0.0 <= eps <= 1.0:
             p.error(f"--epsilon must be in [0, 1], got {eps}")
