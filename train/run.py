@@ -27,7 +27,7 @@ import numpy as np
 from train import checkpoint, distributed, metrics
 from train.checkpoint import CheckpointError, atomic_write
 from train.config import Config, add_arguments, from_args
-from train.rundir import Paths
+from train.rundir import Paths, make_out_dir
 
 # None of them changes the trajectory (--devices only the order of floating-point sums): a run can
 # be resumed on another number of devices, as checkpoints hold whole (unsharded) arrays.
@@ -83,14 +83,9 @@ def _new_run(args) -> tuple[Path, list[Paths], list[Config], bool]:
     else:
         configs, runs = [config], [Paths.of(root)]
     if distributed.is_writer():
-        if root.exists() and not root.is_dir():
-            raise RunError(f"--out {root} is a file, not a directory; pick another path")
-        if root.exists() and any(root.iterdir()):
+        if root.is_dir() and any(root.iterdir()):
             raise RunError(f"--out {root} already exists and is not empty; pick another directory or --resume it")
-        try:
-            root.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise RunError(f"--out {root}: cannot create the directory ({e.strerror})") from None
+        make_out_dir(root)
         if population:
             atomic_write(root / POPULATION_FILE, lambda f: f.write(json.dumps({"seeds": seeds}).encode()))
         for paths, cfg in zip(runs, configs):

@@ -40,3 +40,14 @@ class Paths:
         seeds 0-2 scored +16.8, -8.4 and +3.7 greedy on real ALE, their best evaluations' +20.3 to
         +21.0 (README, "Results on a 2-core CPU")."""
         return self.best if self.best.is_file() else self.params
+
+
+def make_out_dir(path: Path, flag: str = "--out") -> None:
+    """Creates the output directory ``path`` and its parents, or raises a ValueError that names
+    ``flag``, the path and what is in the way: a file, or a parent that cannot be made."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path} is a file, not a directory; pick another path")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot create the directory ({e.strerror})") from None

@@ -35,6 +35,7 @@ import sys
 from pathlib import Path
 
 from train.checkpoint import atomic_write
+from train.rundir import make_out_dir
 
 RESERVED = ("--out", "--resume", "--seed", "--seeds")
 TABLE_COLUMNS = ("config", "seed", "minutes_to_target", "agent_steps_to_target", "final_score", "best_score",
@@ -214,12 +215,10 @@ def run_population(label, flags, seeds, config_dir: Path, common) -> bool:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.out.exists() and not args.out.is_dir():
-        raise SystemExit(f"error: --out {args.out} is a file, not a directory; pick another path")
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise SystemExit(f"error: --out {args.out}: cannot create the directory ({e.strerror})") from None
+        make_out_dir(args.out)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
     launch = run_population if args.vmap else run_sequentially
     try:
         for label, flags in args.configs:
