@@ -113,6 +113,43 @@ class Environment:
         return ""
 
 
+class Wrapper(Environment):
+    """An env around ``env`` that keeps its params, state, resets and observations, so a subclass
+    overrides only what it changes (which actions there are, what the reward is); the rest is
+    ``env``'s own pure functions, called directly."""
+
+    def __init__(self, env: Environment):
+        self.env = env
+        self.num_actions = env.num_actions
+        self.action_names = env.action_names
+        self.observation_shape = env.observation_shape
+        self.observation_dtype = env.observation_dtype
+
+    def default_params(self):
+        return self.env.default_params()
+
+    def game_state(self, state):
+        return self.env.game_state(state)
+
+    def check_params(self, params):
+        self.env.check_params(params)
+
+    def initial(self, key, params):
+        return self.env.initial(key, params)
+
+    def reset_table(self, params):
+        return self.env.reset_table(params)
+
+    def reset_row(self, key):
+        return self.env.reset_row(key)
+
+    def episode_step_limit(self, params) -> int | None:
+        return self.env.episode_step_limit(params)
+
+    def transition(self, key, state, action, params):
+        return self.env.transition(key, state, action, params)
+
+
 def frame_cap_steps(cap, frames_per_step: int) -> int | None:
     """Agent steps of ``frames_per_step`` emulated frames that a frame cap allows (``None``: no cap,
     0, or a traced one)."""

@@ -19,7 +19,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxpong import render
-from jaxpong.core import Environment
+from jaxpong.core import Environment, Wrapper
 from jaxpong.state import EnvState
 
 
@@ -39,39 +39,14 @@ def points(before: EnvState, after: EnvState):
     return agent, opponent
 
 
-class RewardShaping(Environment):
+class RewardShaping(Wrapper):
     def __init__(self, env: Environment, point: float = 75.0, concede: float = -75.0,
                  aligned: float = 15.0, hit: float = 30.0):
-        self.env = env
+        super().__init__(env)
         self.weights = {"point": float(point), "concede": float(concede), "aligned": float(aligned), "hit": float(hit)}
-        self.num_actions = env.num_actions
-        self.action_names = env.action_names
-        self.observation_shape = env.observation_shape
-        self.observation_dtype = env.observation_dtype
 
     def _describe(self):
         return f"{self.env!r}, " + ", ".join(f"{k}={v}" for k, v in self.weights.items())
-
-    def default_params(self):
-        return self.env.default_params()
-
-    def game_state(self, state):
-        return self.env.game_state(state)
-
-    def check_params(self, params):
-        self.env.check_params(params)
-
-    def initial(self, key, params):
-        return self.env.initial(key, params)
-
-    def reset_table(self, params):
-        return self.env.reset_table(params)
-
-    def reset_row(self, key):
-        return self.env.reset_row(key)
-
-    def episode_step_limit(self, params) -> int | None:
-        return self.env.episode_step_limit(params)
 
     def transition(self, key, state, action, params):
         before = self.env.game_state(state)

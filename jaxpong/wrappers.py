@@ -28,7 +28,7 @@ from flax import struct
 from jaxpong import env as raw
 from jaxpong import render
 from jaxpong import pooled as pooled_lib
-from jaxpong.core import Environment, RawPong, deterministic_reset_table, frame_cap_steps, select_tree
+from jaxpong.core import Environment, RawPong, Wrapper, deterministic_reset_table, frame_cap_steps, select_tree
 from jaxpong.resize import AreaResize, area_resize_table, opaque_inf  # noqa: F401  (re-exported)
 from jaxpong.state import ALE_MAX_FRAMES_PER_EPISODE, EnvParams, EnvState, initial_state
 
@@ -421,7 +421,7 @@ class FrameStackObservation(Environment):
         return stack, StackState(inner=inner, stack=stack), reward, terminated, truncated, info
 
 
-class ActionSubset(Environment):
+class ActionSubset(Wrapper):
     """Expose only some of the inner env's actions, e.g. the paper's (NOOP, RIGHT=up, LEFT=down)."""
 
     def __init__(self, env: Environment, actions=(0, 2, 3), names=("NOOP", "UP", "DOWN")):
@@ -431,21 +431,13 @@ class ActionSubset(Environment):
             raise ValueError(f"invalid action subset {actions!r}: inner actions are 0..{env.num_actions - 1}")
         if len(names) != len(actions):
             raise ValueError(f"action subset {actions!r} needs one name each, got {names!r}")
-        self.env = env
+        super().__init__(env)
         self.actions = actions
         self.action_names = tuple(names)
         self.num_actions = len(actions)
-        self.observation_shape = env.observation_shape
-        self.observation_dtype = env.observation_dtype
 
     def _describe(self):
         return f"{self.env!r}, actions={self.actions}"
-
-    def default_params(self):
-        return self.env.default_params()
-
-    def game_state(self, state):
-        return self.env.game_state(state)
 
     def _inner(self, action):
         """The inner action; a traced action outside the subset acts as NOOP (inner action 0)."""
@@ -453,21 +445,6 @@ class ActionSubset(Environment):
         valid = (action >= 0) & (action < self.num_actions)
         mapped = jnp.asarray(self.actions, jnp.int32)[jnp.clip(action, 0, self.num_actions - 1)]
         return jnp.where(valid, mapped, 0)
-
-    def check_params(self, params):
-        self.env.check_params(params)
-
-    def initial(self, key, params):
-        return self.env.initial(key, params)
-
-    def reset_table(self, params):
-        return self.env.reset_table(params)
-
-    def reset_row(self, key):
-        return self.env.reset_row(key)
-
-    def episode_step_limit(self, params) -> int | None:
-        return self.env.episode_step_limit(params)
 
     def transition(self, key, state, action, params):
         return self.env.transition(key, state, self._inner(action), params)
