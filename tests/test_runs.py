@@ -303,12 +303,13 @@ def test_evaluate_names_a_target_that_is_no_run_and_a_checkpoint_without_its_con
     assert err.strip() == f"error: no config.json for {bare} (looked at {bare / 'config.json'})"
 
 
-def test_evaluate_prints_scores_and_the_mean_line(full_run):
+def test_evaluate_prints_scores_and_the_mean_line(full_run, capsys):
+    from train import evaluate
+
     out, _ = full_run
-    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "2"],
-                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
-    assert ev.returncode == 0, ev.stderr
-    lines = ev.stdout.strip().splitlines()
+    code, stdout, err = call_main(evaluate.main, [out, "--episodes", "2"], capsys)
+    assert code == 0, err
+    lines = stdout.strip().splitlines()
     assert lines[0].startswith("episode 1: score ") and lines[-1].startswith("mean score: ")
     assert lines[-1].endswith("over 2 episodes (jaxpong)")
     # 500-frame games (TINY) end long before anyone reaches 21: every one is reported as cut off.
@@ -316,14 +317,15 @@ def test_evaluate_prints_scores_and_the_mean_line(full_run):
     assert lines[2] == "2 of 2 games were cut off by the 500-frame limit before either side reached 21"
 
 
-def _evaluated_file(run, *flags):
-    """The checkpoint ``train.evaluate RUN FLAGS`` names on stderr as the one it plays."""
-    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(run), "--episodes", "1", *flags],
-                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
-    assert ev.returncode == 0, ev.stderr
-    playing = [line for line in ev.stderr.splitlines() if line.startswith("playing ")]
-    assert len(playing) == 1, ev.stderr
-    return playing[0]
+def _evaluated_file(run, which="policy"):
+    """What ``train.evaluate RUN --checkpoint WHICH`` plays, as its ``playing ...`` line names it:
+    its ``main`` plays the parameters of ``load_agent(RUN, WHICH)`` and prints its ``describe()``.
+    (The command's own line is checked word for word by
+    ``test_evaluate_plays_the_average_and_names_a_run_without_one``; choosing without playing here
+    spares the compile of a one-game player.)"""
+    from train.evaluate import load_agent
+
+    return load_agent(run, which).describe()
 
 
 def test_evaluate_plays_the_run_s_policy_its_best_evaluation_unless_told(full_run, tmp_path):
@@ -334,15 +336,15 @@ def test_evaluate_plays_the_run_s_policy_its_best_evaluation_unless_told(full_ru
     from train import checkpoint
 
     best = checkpoint.load_meta(out / "checkpoints" / "best.npz")
-    assert _evaluated_file(out) == (f"playing {out / 'checkpoints' / 'best.npz'} (agent step {best['agent_steps']:,}: "
+    assert _evaluated_file(out) == (f"{out / 'checkpoints' / 'best.npz'} (agent step {best['agent_steps']:,}: "
                                     f"greedy {best['eval_mean_score']:+.2f} in the run's evaluation there)")
     last = checkpoint.load_meta(out / "checkpoints" / "params.npz")["agent_steps"]
-    assert _evaluated_file(out, "--checkpoint", "params") == f"playing {out / 'checkpoints' / 'params.npz'} (agent step {last:,})"
+    assert _evaluated_file(out, "params") == f"{out / 'checkpoints' / 'params.npz'} (agent step {last:,})"
     unevaluated = tmp_path / "unevaluated"
     (unevaluated / "checkpoints").mkdir(parents=True)
     (unevaluated / "config.json").write_text((out / "config.json").read_text())
     (unevaluated / "checkpoints" / "params.npz").write_bytes((out / "checkpoints" / "params.npz").read_bytes())
-    assert _evaluated_file(unevaluated).startswith(f"playing {unevaluated / 'checkpoints' / 'params.npz'} (")
+    assert _evaluated_file(unevaluated).startswith(f"{unevaluated / 'checkpoints' / 'params.npz'} (")
 
 
 def test_the_end_of_run_gif_plays_the_policy(full_run, tmp_path, monkeypatch):
@@ -412,14 +414,15 @@ def test_evaluate_refuses_bad_flags_by_name(args, message, tmp_path, capsys):
     assert code == 2 and out == "" and err.strip().splitlines()[-1] == f"python -m train.evaluate: error: {message}"
 
 
-def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run):
+def test_evaluate_on_ale_plays_by_the_run_s_frame_limit(full_run, capsys):
     """Real ALE gets the run's ``--max-num-frames-per-episode``, so both backends play the same
     game length and a game ALE cuts off is reported as unfinished, not as a result."""
+    from train import evaluate
+
     out, _ = full_run
-    ev = subprocess.run([sys.executable, "-m", "train.evaluate", str(out), "--episodes", "1", "--backend", "ale"],
-                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
-    assert ev.returncode == 0, ev.stderr
-    lines = [line for line in ev.stdout.strip().splitlines() if not line.startswith(("A.L.E", "[Powered"))]
+    code, stdout, err = call_main(evaluate.main, [out, "--episodes", "1", "--backend", "ale"], capsys)
+    assert code == 0, err
+    lines = [line for line in stdout.strip().splitlines() if not line.startswith(("A.L.E", "[Powered"))]
     assert lines[0].startswith("episode 1: score ") and lines[0].endswith("(cut off by the 500-frame limit, game unfinished)")
     assert lines[-1].endswith("over 1 episodes (ale, repeat_action_probability=0.0)")
 
@@ -530,22 +533,19 @@ def test_the_average_after_one_update_is_decay_old_plus_rest_new(ema_run):
     assert moved > 0, "the update changed no parameter: the test would not see a wrong average"
 
 
-def test_evaluate_plays_the_average_and_names_a_run_without_one(full_run, ema_run):
+def test_evaluate_plays_the_average_and_names_a_run_without_one(full_run, ema_run, capsys):
+    from train import evaluate
+
     (plain, _), (ema, _) = full_run, ema_run
-
-    def evaluate(run):
-        return subprocess.run([sys.executable, "-m", "train.evaluate", str(run), "--checkpoint", "ema", "--episodes", "2"],
-                              cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600)
-
-    played = evaluate(ema)
-    assert played.returncode == 0, played.stderr
-    assert "over 2 episodes" in played.stdout
-    assert [line for line in played.stderr.splitlines() if line.startswith("playing ")] == [
+    code, stdout, err = call_main(evaluate.main, [ema, "--checkpoint", "ema", "--episodes", "2"], capsys)
+    assert code == 0, err
+    assert "over 2 episodes" in stdout
+    assert [line for line in err.splitlines() if line.startswith("playing ")] == [
         f"playing {ema / 'checkpoints' / 'ema.npz'} (agent step 768)"]
-    missing = evaluate(plain)
-    assert missing.returncode == 2
-    assert f"checkpoint {plain / 'checkpoints' / 'ema.npz'} does not exist" in missing.stderr
-    assert "--ema-decay" in missing.stderr and "Traceback" not in missing.stderr
+    code, _, err = call_main(evaluate.main, [plain, "--checkpoint", "ema", "--episodes", "2"], capsys)
+    assert code == 2
+    assert f"checkpoint {plain / 'checkpoints' / 'ema.npz'} does not exist" in err
+    assert "--ema-decay" in err and "Traceback" not in err
 
 
 def test_evaluate_names_what_a_run_directory_holds_when_its_policy_is_missing(ema_run, tmp_path, capsys):
