@@ -57,3 +57,18 @@ def test_a_sweep_out_that_is_a_file_or_under_one_is_refused_by_name(tmp_path, ca
         code, _, err = call_main(sweep.main, ["--out", out, "--config", "a=--devices 1"], capsys)
         assert (code, err.strip()) == (1, message)
     assert a_file.read_text() == "mine"
+
+
+def test_a_sweep_whose_run_fails_says_so_and_exits_non_zero(tmp_path, capfd):
+    """A run that train.run refuses stops the sweep: the table of what ran is still written, and
+    the exit status is not 0, so a script that chains sweeps sees it."""
+    from train import sweep
+
+    out = tmp_path / "sweep"
+    code, stdout, err = call_main(sweep.main, ["--out", out, "--seeds", "0", "--config", "a=--num-envs 0"], capfd)
+    assert code == 1
+    assert "error: invalid --num-envs 0: must be >= 1" in err  # train.run's own line
+    assert "[sweep] a/seed0 failed (exit 2); the table has what ran" in err
+    assert "[sweep] stopped at the failed run above" in err
+    assert (out / "sweep.md").is_file() and "| a | 0 | - |" in (out / "sweep.md").read_text()
+    assert "curves:" not in stdout  # no run has an evaluation to draw

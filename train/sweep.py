@@ -220,9 +220,13 @@ def main(argv=None) -> int:
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     launch = run_population if args.vmap else run_sequentially
+    failed = False
     try:
         for label, flags in args.configs:
-            if args.report_only or not launch(label, flags, args.seeds, args.out / label, args.common):
+            if args.report_only:
+                break
+            if not launch(label, flags, args.seeds, args.out / label, args.common):
+                failed = True
                 break
         rows = [summarize(label, seed, args.out / label / f"seed{seed}", args.target)
                 for label, _ in args.configs for seed in args.seeds]
@@ -232,7 +236,13 @@ def main(argv=None) -> int:
     print(write_table(args.out, rows, args.target))
     print(f"table: {args.out / 'sweep.md'} and {args.out / 'sweep.csv'}")
     for label, _ in args.configs:
-        print(f"curves: {draw_curves(label, args.seeds, args.out / label, args.target)}")
+        curves = draw_curves(label, args.seeds, args.out / label, args.target)
+        if curves is not None:
+            print(f"curves: {curves}")
+    if failed:
+        print("[sweep] stopped at the failed run above; the same command goes on from there once it is fixed",
+              file=sys.stderr)
+        return 1
     return 0
 
 
