@@ -240,6 +240,25 @@ def test_an_out_that_cannot_hold_a_new_run_is_refused_by_name(tmp_path, capsys):
     assert (used / "notes.txt").read_text() == a_file.read_text() == "mine"
 
 
+def test_resuming_a_run_without_its_resume_checkpoint_says_what_it_holds(full_run, tmp_path, capsys):
+    """A run killed before its first checkpoint, and a published one (``results/``: parameters
+    kept, ``latest.npz`` left out), are refused by name, saying why the second cannot go on."""
+    from train.run import main
+
+    out, _ = full_run
+    for name, kept in (("early", []), ("published", ["params.npz", "best.npz"])):
+        run = tmp_path / name
+        (run / "checkpoints").mkdir(parents=True)
+        (run / "config.json").write_text((out / "config.json").read_text())
+        for file in kept:
+            (run / "checkpoints" / file).write_bytes((out / "checkpoints" / file).read_bytes())
+        code, _, err = call_main(main, ["--resume", run, "--no-progress"], capsys)
+        held = (f"; {run} holds params.npz and best.npz: parameters only, without the replay buffer and "
+                f"optimizer state a resume continues from") if kept else ""
+        assert (code, err.strip()) == (2, f"error: --resume {run}: no checkpoint to resume from "
+                                          f"({run / 'checkpoints' / 'latest.npz'} missing{held}); start the run again")
+
+
 def test_the_command_reports_bad_input_in_one_line(tmp_path):
     """The real entry point, ``python -m train.run``: the cases above, in a process of its own."""
     proc = _train("--num-envs", "0", "--out", str(tmp_path / "x"), check=False)

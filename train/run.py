@@ -321,7 +321,11 @@ def run(args) -> int:
         _settle_checkpoints(runs)
         for paths in runs:
             if not paths.latest.exists():
-                raise RunError(f"--resume {root}: no checkpoint yet ({paths.latest} missing); start the run again")
+                kept = [p.name for p in (paths.params, paths.best, paths.ema) if p.exists()]
+                held = (f"; {paths.root} holds {' and '.join(kept)}: parameters only, without the replay buffer "
+                        f"and optimizer state a resume continues from" if kept else "")
+                raise RunError(f"--resume {root}: no checkpoint to resume from ({paths.latest} missing{held}); "
+                               f"start the run again")
         template = jax.eval_shape(trainer.init, key)
         if population:
             one = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), template)
