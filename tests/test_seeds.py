@@ -85,6 +85,18 @@ def test_seeds_refuses_two_runs_of_one_seed_and_directories_that_are_not_runs(tm
     with pytest.raises(SystemExit):
         seeds.main([str(a), "--figure", str(tmp_path / "seeds.pdf")])
     assert "must name a .png file" in capsys.readouterr().err
+    # Runs of two configs are not seeds of one: refused, naming what differs; what the learner never
+    # reads (how long a run went, how often it evaluated) may differ.
+    base, other = _run_dir(tmp_path, "base", 4, [(5.0, -21.0)]), _run_dir(tmp_path, "other", 5, [(5.0, -21.0)])
+    (other / "config.json").write_text(Config(seed=5, total_steps=150_000, learning_rate=1e-4, dueling=False).to_json())
+    assert seeds.main([str(base), str(other)]) == 2
+    assert capsys.readouterr().err == (f"error: {base} and {other} differ in more than the seed (learning_rate 0.00025 "
+                                       f"against 0.0001, dueling True against False): give runs of one config "
+                                       f"(train.sweep tables several configs)\n")
+    longer = _run_dir(tmp_path, "longer", 6, [(5.0, -21.0)], total_steps=400_000)
+    (longer / "config.json").write_text(Config(seed=6, total_steps=400_000, eval_every=100_000, ema_decay=0.9).to_json())
+    assert seeds.main([str(base), str(longer)]) == 0
+    capsys.readouterr()
     # A figure that cannot be written is refused before the table is printed.
     c, a_file = _run_dir(tmp_path, "c", 1, [(5.0, -21.0)]), tmp_path / "a_file"
     a_file.write_text("mine")

@@ -15,6 +15,7 @@ greedy evaluation at ``--target``, last and best scores, the median over the see
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -23,6 +24,11 @@ from train.plots import draw_seeds
 from train.sweep import markdown_table, read_evals, summarize
 
 EVALS_FILE = {"online": "eval.csv", "ema": "eval_ema.csv"}
+# What runs of one config may differ in besides the seed: how long they ran and what they recorded
+# (checkpoints, GIF, evaluations, probe states, the parameters' moving average), none of which the
+# learner reads.
+NOT_LEARNING = ("seed", "total_steps", "gif_frames", "checkpoint_every", "devices", "eval_every", "eval_episodes",
+                "probe_states", "ema_decay")
 
 
 def parse_args(argv=None):
@@ -46,11 +52,19 @@ def seeds_of(runs: list[Path], evals_file: str = "eval.csv") -> dict[int, Path]:
     run, one without the evaluations asked for, or two runs of one seed (their curves would be drawn
     as one)."""
     by_seed: dict[int, Path] = {}
+    first = None
     for run in runs:
         config = run / "config.json"
         if not config.is_file():
             raise ValueError(f"{run} is not a run directory: it has no config.json")
         cfg = Config.load(config)
+        first = first or (run, cfg)
+        differ = [f"{f.name} {getattr(first[1], f.name)!r} against {getattr(cfg, f.name)!r}"
+                  for f in dataclasses.fields(Config) if f.name not in NOT_LEARNING
+                  and getattr(first[1], f.name) != getattr(cfg, f.name)]
+        if differ:
+            raise ValueError(f"{first[0]} and {run} differ in more than the seed ({', '.join(differ)}): "
+                             f"give runs of one config (train.sweep tables several configs)")
         if not (run / evals_file).is_file():
             if evals_file == EVALS_FILE["ema"] and not cfg.ema_decay:
                 raise ValueError(f"{run} has no {evals_file}: it was run without --ema-decay")
