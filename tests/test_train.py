@@ -311,6 +311,27 @@ def test_the_bonus_fade_leaves_the_learner_the_points_alone():
     assert learner_reward(Config(), reward, info, jnp.int32(10**6)) is reward  # no fade: the env's reward
 
 
+def test_the_step_reward_is_added_to_every_stored_step():
+    """``--reward-step``: the learner's reward is the env's plus the step reward on every step, points
+    included, and on top of the bonus fade; the env itself pays nothing for time."""
+    from train.config import Config
+    from train.loop import learner_reward
+
+    reward = jnp.array([0.0, 75.0, -75.0, 0.0, 30.0], jnp.float32)
+    info = {"shaping_aligned": jnp.zeros(5, jnp.float32), "shaping_hit": jnp.array([0, 0, 0, 0, 30.0], jnp.float32)}
+    cost = learner_reward(Config(reward_step=-0.25), reward, info, jnp.int32(0))
+    np.testing.assert_array_equal(np.asarray(cost), [-0.25, 74.75, -75.25, -0.25, 29.75])
+    faded = Config(reward_hit=30.0, bonus_fade_start=0, bonus_fade_end=100, reward_step=-0.25)
+    np.testing.assert_array_equal(np.asarray(learner_reward(faded, reward, info, jnp.int32(100))),
+                                  [-0.25, 74.75, -75.25, -0.25, -0.25])  # the hit bonus faded out, the cost stays
+    assert Config().reward_step == 0.0
+    env, params = Config(reward_step=-0.25).make_env()
+    plain, _ = Config().make_env()
+    assert repr(env) == repr(plain)  # a cost the learner adds, not a change of the env
+    with pytest.raises(ValueError, match="invalid --reward-step nan: must be a finite number"):
+        Config(reward_step=float("nan")).validate()
+
+
 @pytest.mark.parametrize("flags, message", [
     ({"bonus_fade_start": 500, "bonus_fade_end": 400}, "invalid --bonus-fade-end 400: must be >= --bonus-fade-start 500"),
     ({"bonus_fade_end": -1}, "invalid --bonus-fade-end -1: must be >= 0"),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -62,6 +63,7 @@ class Config:
     reward_concede: float = _f(-75.0, "shaped reward per point the opponent scores (paper: -75)")
     reward_aligned: float = _f(0.0, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
     reward_hit: float = _f(0.0, "shaped reward per paddle hit (paper: +30)")
+    reward_step: float = _f(0.0, "reward added to every agent step the learner stores, before --reward-scale: a negative value is a time cost, which makes a rally that never ends worth less than a won point (0 = none)")
     bonus_fade_start: int = _f(0, "agent step at which the aligned and hit bonuses start to fall linearly to 0 (points and concessions keep their weight)")
     bonus_fade_end: int = _f(0, "agent step from which the aligned and hit bonuses are 0; 0 = the bonuses keep their weight all run")
     # Exploration
@@ -114,6 +116,8 @@ class Config:
             if self.reward_aligned == 0 and self.reward_hit == 0:
                 bad("bonus_fade_end", "fades the aligned and hit bonuses, and --reward-aligned and --reward-hit are both 0 "
                     "(set one, e.g. the paper's --reward-aligned 15 --reward-hit 30, or use 0: no fade)")
+        if not math.isfinite(self.reward_step):
+            bad("reward_step", "must be a finite number")
         if self.epsilon_schedule not in ("episode", "linear"):
             bad("epsilon_schedule", "must be 'episode' or 'linear'")
         if self.devices < 0:

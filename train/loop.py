@@ -382,15 +382,21 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
 
 def learner_reward(config: Config, reward, info, agent_steps):
     """The reward the learner stores for a step taken at ``agent_steps``: the env's, with its aligned
-    and hit bonuses scaled down linearly from 1 at ``bonus_fade_start`` to 0 at ``bonus_fade_end``.
+    and hit bonuses scaled down linearly from 1 at ``bonus_fade_start`` to 0 at ``bonus_fade_end``,
+    plus ``reward_step`` on every step.
+
     The bonuses teach the agent to meet the ball, which it learns long before it learns to score;
     left in, they keep paying for rallies it loses, so the fade leaves the end of training to the
-    points alone. ``bonus_fade_end`` 0: the env's reward as it is."""
-    if not config.bonus_fade_end:
-        return reward
-    span = max(config.bonus_fade_end - config.bonus_fade_start, 1)
-    weight = jnp.clip((config.bonus_fade_end - agent_steps) / span, 0.0, 1.0).astype(jnp.float32)
-    return reward - (1.0 - weight) * (info["shaping_aligned"] + info["shaping_hit"])
+    points alone. With points only, a rally that never ends is worth 0 to the learner, more than a
+    point it might lose trying to end it; a negative ``reward_step`` makes such a rally cost
+    ``reward_step / (1 - gamma)``. Neither set: the env's reward as it is."""
+    if config.bonus_fade_end:
+        span = max(config.bonus_fade_end - config.bonus_fade_start, 1)
+        weight = jnp.clip((config.bonus_fade_end - agent_steps) / span, 0.0, 1.0).astype(jnp.float32)
+        reward = reward - (1.0 - weight) * (info["shaping_aligned"] + info["shaping_hit"])
+    if config.reward_step:
+        reward = reward + jnp.float32(config.reward_step)
+    return reward
 
 
 def make_mesh(devices: int):
