@@ -11,7 +11,7 @@ import pytest
 
 from train import buffer as replay
 from train.network import NatureQNetwork, PatchConv, ShiftConv
-from train.update import make_optimizer, make_update, td_targets
+from train.update import advantage_learning_targets, make_optimizer, make_update, td_targets
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -113,6 +113,55 @@ def test_double_dqn_targets_by_hand():
     q_online = jnp.array([[9.0, 0.0, 3.0]])  # online picks action 0; the target network values it 1.0
     out = td_targets(jnp.array([0.5]), jnp.array([0.9]), q_target, q_online)
     np.testing.assert_allclose(np.asarray(out), [0.5 + 0.9 * 1.0])
+
+
+def test_advantage_learning_targets_by_hand():
+    # Q_target(s) = [1, 3, 2]: the action taken (0) is 2 below the greedy one (1), so alpha 0.5
+    # takes 1.0 off its target; the second transition took its greedy action (0): no change.
+    q_target = jnp.array([[1.0, 3.0, 2.0], [0.5, 0.2, 0.1]])
+    out = advantage_learning_targets(jnp.array([1.5, 2.0]), q_target, jnp.array([0, 0]), 0.5)
+    np.testing.assert_allclose(np.asarray(out), [1.5 - 0.5 * 2.0, 2.0])
+
+
+def test_the_advantage_learning_loss_takes_the_gap_from_the_target_network_on_obs():
+    """``make_loss(..., advantage_learning=alpha)`` against the targets written out: Double DQN's
+    from s', minus alpha times the target network's gap at s for the action taken."""
+    from train.update import make_loss
+
+    batch = _random_batch(np.random.default_rng(3), 16)
+    net = NatureQNetwork(num_actions=3)
+    params = net.init(jax.random.PRNGKey(0), batch["obs"][:1])
+    target = net.init(jax.random.PRNGKey(1), batch["obs"][:1])
+    q_next_t, q_next_o = net.apply(target, batch["next_obs"]), net.apply(params, batch["next_obs"])
+    bootstrap = np.take_along_axis(np.asarray(q_next_t), np.argmax(np.asarray(q_next_o), -1)[:, None], -1)[:, 0]
+    q_t = np.asarray(net.apply(target, batch["obs"]))
+    actions = np.asarray(batch["actions"])
+    gap = q_t.max(-1) - q_t[np.arange(16), actions]
+    assert gap.min() == 0 and gap.max() > 0  # some actions taken are the target's greedy ones, some not
+    targets = np.asarray(batch["returns"]) + np.asarray(batch["discounts"]) * bootstrap - 0.9 * gap
+    q_taken = np.asarray(net.apply(params, batch["obs"]))[np.arange(16), actions]
+    error = np.abs(q_taken - targets)
+    expected = np.mean(np.where(error <= 1.0, 0.5 * error**2, error - 0.5))
+    loss, _ = make_loss(net.apply, True, 1.0, advantage_learning=0.9)(params, target, batch)
+    plain, _ = make_loss(net.apply, True, 1.0)(params, target, batch)
+    np.testing.assert_allclose(float(loss), expected, rtol=1e-5)
+    assert abs(float(loss) - float(plain)) > 1e-4
+
+
+def test_advantage_learning_reaches_the_update_and_is_refused_out_of_range(monkeypatch):
+    from train import loop
+    from train.config import Config
+
+    seen = []
+    real = loop.make_update
+    monkeypatch.setattr(loop, "make_update", lambda *a, **k: seen.append((a, k)) or real(*a, **k))
+    loop.make_train(Config(num_envs=2, buffer_size=64, batch_size=4, advantage_learning=0.75))
+    (args, kwargs), = seen
+    assert 0.75 in args or kwargs.get("advantage_learning") == 0.75
+    assert Config().advantage_learning == 0.0
+    for bad in (1.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match=rf"invalid --advantage-learning {bad}: must be in \[0, 1\)"):
+            Config(advantage_learning=bad).validate()
 
 
 def _random_batch(rng, n):

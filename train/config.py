@@ -51,6 +51,7 @@ class Config:
     target_update_every: int = _f(500, "updates between hard target-network copies")
     ema_decay: float = _f(0.0, "keeps an exponential moving average of the online parameters, ema <- decay*ema + (1-decay)*params after every update, for evaluation only (the learner never reads it); every greedy evaluation also plays it (eval_ema.csv) and checkpoints/ema.npz holds it; 0 = none")
     huber_delta: float = _f(1.0, "Huber loss threshold")
+    advantage_learning: float = _f(0.0, "alpha of advantage learning (Bellemare et al. 2016): each target minus alpha * (max_b Q_target(s, b) - Q_target(s, a)), which widens the gaps between the greedy action's value and the others' by 1 / (1 - alpha); 0 = the Bellman targets")
     reward_scale: float = _f(0.01, "multiplies the (shaped) reward before learning (75 -> 0.75)")
     # Reward shaping (PongDQN-v0's RewardShaping), off by default: the learner sees points only
     # (+75 / -75, scaled to +-0.75). The paper's bonuses are flags (--reward-aligned 15 --reward-hit
@@ -91,6 +92,8 @@ class Config:
                 bad(name, "must be >= 0")
         if not 0 <= self.ema_decay < 1:
             bad("ema_decay", "must be in [0, 1) (0 = no moving average)")
+        if not 0 <= self.advantage_learning < 1:
+            bad("advantage_learning", "must be in [0, 1) (0 = the Bellman targets)")
         if not 0 < self.gamma <= 1:
             bad("gamma", "must be in (0, 1]")
         for name in ("epsilon_start", "epsilon_min", "epsilon_decay", "repeat_action_probability"):

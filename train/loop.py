@@ -155,7 +155,8 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
     optimizer = make_optimizer(config.learning_rate, config.adam_eps, config.max_grad_norm,
                                config.learning_rate_final, decay_begin,
                                config.updates_by(config.lr_decay_end) - decay_begin)
-    update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta, shards)
+    update = make_update(network.apply, optimizer, config.double_dqn, config.huber_delta, shards,
+                         config.advantage_learning)
     frame_shape = env.observation_shape[1:]
 
     def collect_probe(key, table):

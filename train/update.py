@@ -1,5 +1,5 @@
-"""The DQN update: n-step Bellman targets from a target network (optionally Double DQN), Huber
-loss, Adam with gradient clipping (optax), and the hard target copy."""
+"""The DQN update: n-step Bellman targets from a target network (optionally Double DQN, optionally
+advantage learning), Huber loss, Adam with gradient clipping (optax), and the hard target copy."""
 
 from __future__ import annotations
 
@@ -38,13 +38,28 @@ def td_targets(returns, discounts, q_next_target, q_next_online=None):
     return returns + discounts * jnp.take_along_axis(q_next_target, best[:, None], axis=-1)[:, 0]
 
 
-def make_loss(apply_fn, double_dqn: bool, huber_delta: float):
-    """``loss(params, target_params, batch) -> (mean Huber TD loss, mean Q of the actions taken)``."""
+def advantage_learning_targets(targets, q_target, actions, alpha: float):
+    """``targets - alpha * (max_b Q_target(s, b) - Q_target(s, a))``: Bellemare et al.'s (2016)
+    advantage-learning operator. Its fixed point keeps the greedy action's value and lowers every
+    other action's by its gap / (1 - alpha), so small errors in Q flip the argmax less often. In
+    Pong the gaps are tiny where it matters (about 0.01 against 0.75 a point in the states where
+    greedy games of the defaults lock into loops), and there a flip decides a whole game."""
+    gap = jnp.max(q_target, axis=-1) - jnp.take_along_axis(q_target, actions[:, None], axis=-1)[:, 0]
+    return targets - alpha * gap
+
+
+def make_loss(apply_fn, double_dqn: bool, huber_delta: float, advantage_learning: float = 0.0):
+    """``loss(params, target_params, batch) -> (mean Huber TD loss, mean Q of the actions taken)``;
+    ``advantage_learning`` is alpha of ``advantage_learning_targets`` (0: the Bellman targets, and
+    the program of a loss without it)."""
 
     def loss_fn(params, target_params, batch):
         q_next_target = apply_fn(target_params, batch["next_obs"])
         q_next_online = apply_fn(params, batch["next_obs"]) if double_dqn else None
         targets = td_targets(batch["returns"], batch["discounts"], q_next_target, q_next_online)
+        if advantage_learning:
+            q_target = apply_fn(target_params, batch["obs"])
+            targets = advantage_learning_targets(targets, q_target, batch["actions"], advantage_learning)
         targets = jax.lax.stop_gradient(targets)
         q = apply_fn(params, batch["obs"])
         q_taken = jnp.take_along_axis(q, batch["actions"][:, None], axis=-1)[:, 0]
@@ -54,14 +69,15 @@ def make_loss(apply_fn, double_dqn: bool, huber_delta: float):
     return loss_fn
 
 
-def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float, shards: Shards = Shards()):
+def make_update(apply_fn, optimizer, double_dqn: bool, huber_delta: float, shards: Shards = Shards(),
+                advantage_learning: float = 0.0):
     """``update(params, target_params, opt_state, batch) -> (params, opt_state, loss, q_taken_mean)``.
 
     Sharded, every device gets the whole batch, computes the loss on its slice, and the gradients
     (means over equal slices) are averaged across devices: the gradient of the whole batch's mean
     loss, so every device applies the same step to its copy of the parameters.
     """
-    loss_fn = make_loss(apply_fn, double_dqn, huber_delta)
+    loss_fn = make_loss(apply_fn, double_dqn, huber_delta, advantage_learning)
 
     def update(params, target_params, opt_state, batch):
         batch = jax.tree_util.tree_map(shards.take, batch)
