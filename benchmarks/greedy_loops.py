@@ -28,7 +28,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from jaxpong.core import reset_from_table  # noqa: E402
 from train.evaluate import CHECKPOINTS, load_agent  # noqa: E402
 
-# The state fields a cycle is detected on: the ball, both paddles, the scores and the serve timer.
+# The state fields recorded per step; a cycle is detected on the first six (ball and paddles), so a point
+# that repeats is one cycle though the score grows.
 FIELDS = ("ball_x", "ball_y", "ball_dx", "ball_dy", "player_y", "enemy_y", "score_player", "score_enemy",
           "serve_timer")
 
