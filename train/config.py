@@ -65,6 +65,15 @@ class Config:
     reward_aligned: float = _f(0.0, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
     reward_hit: float = _f(0.0, "shaped reward per paddle hit (paper: +30)")
     reward_step: float = _f(0.0, "reward added to every agent step the learner stores, before --reward-scale: a negative value is a time cost, which makes a rally that never ends worth less than a won point (0 = none)")
+    # Polish: once the agent plays well, it explores less and pays for time. The greedy policy of a
+    # run that reached +18 loops on points whose action gap is ~0.01 (benchmarks/README.md, "Where
+    # greedy games loop"); near-greedy play with a time cost from the start helped one seed and kept
+    # another from learning at all. Started by the first greedy evaluation that reaches
+    # --polish-score, the phase leaves the run before it, and so its time to that score, bit for bit.
+    polish: bool = _f(False, "a polish phase: from the first greedy evaluation whose mean reaches --polish-score on, epsilon is --polish-epsilon and the learner's time cost is --polish-reward-step (in place of --epsilon-min and --reward-step)")
+    polish_score: float = _f(18.0, "greedy evaluation mean score that starts the polish phase (--polish)")
+    polish_epsilon: float = _f(0.001, "epsilon during the polish phase (--polish)")
+    polish_reward_step: float = _f(-0.2, "reward added to every stored agent step during the polish phase, before --reward-scale, in place of --reward-step (--polish)")
     bonus_fade_start: int = _f(0, "agent step at which the aligned and hit bonuses start to fall linearly to 0 (points and concessions keep their weight)")
     bonus_fade_end: int = _f(0, "agent step from which the aligned and hit bonuses are 0; 0 = the bonuses keep their weight all run")
     # Exploration
@@ -96,7 +105,7 @@ class Config:
             bad("advantage_learning", "must be in [0, 1) (0 = the Bellman targets)")
         if not 0 < self.gamma <= 1:
             bad("gamma", "must be in (0, 1]")
-        for name in ("epsilon_start", "epsilon_min", "epsilon_decay", "repeat_action_probability"):
+        for name in ("epsilon_start", "epsilon_min", "epsilon_decay", "repeat_action_probability", "polish_epsilon"):
             if not 0 <= getattr(self, name) <= 1:
                 bad(name, "must be in [0, 1]")
         if self.learning_rate <= 0:
@@ -119,8 +128,13 @@ class Config:
             if self.reward_aligned == 0 and self.reward_hit == 0:
                 bad("bonus_fade_end", "fades the aligned and hit bonuses, and --reward-aligned and --reward-hit are both 0 "
                     "(set one, e.g. the paper's --reward-aligned 15 --reward-hit 30, or use 0: no fade)")
-        if not math.isfinite(self.reward_step):
-            bad("reward_step", "must be a finite number")
+        for name in ("reward_step", "polish_reward_step"):
+            if not math.isfinite(getattr(self, name)):
+                bad(name, "must be a finite number")
+        if not -21 <= self.polish_score <= 21:
+            bad("polish_score", "must be a Pong score in [-21, 21]")
+        if self.polish and not self.eval_every:
+            bad("polish", "is started by a greedy evaluation, and --eval-every is 0 (none); set --eval-every")
         if self.epsilon_schedule not in ("episode", "linear"):
             bad("epsilon_schedule", "must be 'episode' or 'linear'")
         if self.devices < 0:

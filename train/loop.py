@@ -24,6 +24,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 from jax.sharding import NamedSharding, SingleDeviceSharding
@@ -33,6 +34,7 @@ from jaxpong.core import reset_from_table
 from jaxpong.sharding import Shards
 from jaxpong.vector import VectorEnv
 from train import buffer as replay
+from train.distributed import to_devices
 from train.config import Config
 from train.network import NatureQNetwork
 from train.update import make_optimizer, make_update
@@ -67,6 +69,9 @@ class TrainState:
     # The moving average of ``params`` (``--ema-decay``) that evaluations also play; None without one,
     # so a run without it keeps the state, and the checkpoint, it always had.
     ema_params: object = None
+    # Whether the polish phase (``--polish``) has begun: a bool the host sets after the evaluation
+    # that starts it; None without ``--polish``, so such a run keeps the state it always had.
+    polishing: object = None
 
 
 def _zero_acc(n):
@@ -115,6 +120,22 @@ class Trainer:
     def agent_outputs(self, outputs, k: int):
         """Agent ``k``'s part of a population chunk's outputs (steps first, as a one-agent chunk's)."""
         return jax.tree_util.tree_map(lambda x: x[:, k], outputs)
+
+    def start_polish(self, state, k: int = 0):
+        """``state`` with the polish phase (``--polish``) begun for agent ``k`` (the only one of a
+        one-agent trainer): from the next step on it acts with ``polish_epsilon`` and stores
+        ``polish_reward_step``. The two leaves go back where a chunk expects them, so the chunk's
+        program is the one it had."""
+        if not self.config.polish:
+            raise ValueError("the polish phase needs --polish (this run's state has no polishing flag)")
+        if self.agents:
+            polishing, epsilon = (np.array(jax.device_get(x)) for x in (state.polishing, state.epsilon))
+            polishing[k], epsilon[k] = True, self.config.polish_epsilon
+        else:
+            polishing, epsilon = np.bool_(True), np.float32(self.config.polish_epsilon)
+        where = self.state_shardings(state)
+        polishing, epsilon = to_devices((polishing, epsilon), (where.polishing, where.epsilon))
+        return state.replace(polishing=polishing, epsilon=epsilon)
 
     def train(self, rng):
         """Every chunk in one call: ``(final_state, stacked outputs)``."""
@@ -207,6 +228,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
             updates=jnp.int32(0),
             episodes=jnp.int32(0),
             ema_params=params if config.ema_decay else None,
+            polishing=jnp.bool_(False) if config.polish else None,
         )
 
     def make_init(network_piece, envs_piece, assemble_piece):
@@ -219,12 +241,18 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
 
         return init
 
-    def epsilon_after(state: TrainState, finished):
+    def scheduled_epsilon(state: TrainState, finished):
         if config.epsilon_schedule == "episode":
             decayed = state.epsilon * config.epsilon_decay ** finished.astype(jnp.float32)  # all devices' episodes
             return jnp.maximum(decayed, config.epsilon_min)
         frac = jnp.minimum((state.vector_steps + 1) * n / max(config.epsilon_decay_steps, 1), 1.0)
         return jnp.float32(config.epsilon_start + frac * (config.epsilon_min - config.epsilon_start))
+
+    def epsilon_after(state: TrainState, finished):
+        epsilon = scheduled_epsilon(state, finished)
+        if config.polish:
+            epsilon = jnp.where(state.polishing, jnp.float32(config.polish_epsilon), epsilon)
+        return epsilon
 
     def ready_to_update(state: TrainState):
         return (
@@ -248,7 +276,7 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
         actions = jnp.where(explore, shards.take(jax.random.randint(k_random, (n,), 0, a)), jnp.argmax(q, axis=-1))
         obs, env_state, reward, terminated, truncated, info = venv.transition(k_env, state.env_state, actions, env_params)
         done = info["done"]
-        reward = learner_reward(config, reward, info, state.vector_steps * n)
+        reward = learner_reward(config, reward, info, state.vector_steps * n, state.polishing)
         buffer = replay.add(state.buffer, state.obs, actions, reward * config.reward_scale, done, state.first)
         state = state.replace(env_state=env_state, obs=obs, first=done, buffer=buffer, rng=rng)
         # Sampled every step (a few gathers) so that the cond in ``step`` carries only the learner's
@@ -336,7 +364,8 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
                                        dones=steps_env_axis, firsts=steps_env_axis, count=P())
     state_specs = TrainState(params=P(), target_params=P(), opt_state=P(), env_state=venv.state_spec(env_axis), obs=env_axis,
                              first=env_axis, buffer=buffer_specs, acc=env_axis, probe_obs=P(), epsilon=P(), rng=P(),
-                             vector_steps=P(), updates=P(), episodes=P(), ema_params=P() if config.ema_decay else None)
+                             vector_steps=P(), updates=P(), episodes=P(), ema_params=P() if config.ema_decay else None,
+                             polishing=P() if config.polish else None)
     per_env = {k: steps_env_axis for k in ("done", "total_reward", "score", "length", "mean_q", "max_q", "loss", "epsilon")}
     out_specs = per_env | {"probe_q": P(), "nan_loss": P()}
     pieces = (jax.jit(init_network), jax.jit(init_envs))
@@ -381,10 +410,10 @@ def make_train(config: Config, agents: int = 0) -> Trainer:
     )
 
 
-def learner_reward(config: Config, reward, info, agent_steps):
+def learner_reward(config: Config, reward, info, agent_steps, polishing=None):
     """The reward the learner stores for a step taken at ``agent_steps``: the env's, with its aligned
     and hit bonuses scaled down linearly from 1 at ``bonus_fade_start`` to 0 at ``bonus_fade_end``,
-    plus ``reward_step`` on every step.
+    plus ``reward_step`` on every step (``polish_reward_step`` instead, once ``polishing``).
 
     The bonuses teach the agent to meet the ball, which it learns long before it learns to score;
     left in, they keep paying for rallies it loses, so the fade leaves the end of training to the
@@ -395,9 +424,11 @@ def learner_reward(config: Config, reward, info, agent_steps):
         span = max(config.bonus_fade_end - config.bonus_fade_start, 1)
         weight = jnp.clip((config.bonus_fade_end - agent_steps) / span, 0.0, 1.0).astype(jnp.float32)
         reward = reward - (1.0 - weight) * (info["shaping_aligned"] + info["shaping_hit"])
-    if config.reward_step:
-        reward = reward + jnp.float32(config.reward_step)
-    return reward
+    plain = reward + jnp.float32(config.reward_step) if config.reward_step else reward
+    if config.polish:
+        # A select, not a sum: before the phase the stored reward is the one a run without it stores.
+        return jnp.where(polishing, reward + jnp.float32(config.polish_reward_step), plain)
+    return plain
 
 
 def make_mesh(devices: int):

@@ -217,6 +217,7 @@ class RunRecord:
         if meta and writer:
             metrics.drop_q_snapshots_from(paths.snapshots, meta["episodes"])
         self.best_score = meta["best_score"] if meta else -math.inf
+        self.polish_from = meta.get("polish_from") if meta else None  # the agent step of the evaluation that began it
         self.episodes = len(self.log.rows)
 
     def add_chunk(self, out, done_steps: int):
@@ -233,7 +234,8 @@ class RunRecord:
         evaluation."""
         return int(self.evals.rows[-1]["agent_steps"]) if self.evals.rows else 0
 
-    def add_evaluation(self, done_steps: int, minutes: float, params, scores, finished, say):
+    def add_evaluation(self, done_steps: int, minutes: float, params, scores, finished, say) -> dict:
+        """Records a greedy evaluation (and the best parameters, if it is the best); its eval.csv row."""
         row = _evaluation_row(done_steps, minutes, scores, finished)
         self.evals.append([row])
         say(f"greedy mean score {row['mean_score']:+.2f} ± {row['std_score']:.2f} over {row['episodes']} episodes")
@@ -242,6 +244,12 @@ class RunRecord:
             if self.writer:
                 checkpoint.save(self.paths.best, {"params": params},
                                 {"agent_steps": done_steps, "episodes": self.episodes, "eval_mean_score": self.best_score})
+        return row
+
+    def polish_due(self, row: dict) -> bool:
+        """Whether this evaluation begins the polish phase: the first whose mean reaches ``--polish-score``."""
+        return (self.config.polish and self.polish_from is None and row["episodes"] > 0
+                and row["mean_score"] >= self.config.polish_score)
 
     def add_ema_evaluation(self, done_steps: int, minutes: float, scores, finished, say):
         """The same games played by the moving average of the parameters (``eval_ema.csv``)."""
@@ -251,7 +259,7 @@ class RunRecord:
 
     def meta(self, done_steps: int, seconds: float) -> dict:
         return {"agent_steps": done_steps, "episodes": self.episodes, "best_score": self.best_score,
-                "evaluations": len(self.evals.rows), "seconds": seconds}
+                "evaluations": len(self.evals.rows), "seconds": seconds, "polish_from": self.polish_from}
 
     def finish(self, trainer, params) -> list[tuple[str, Path]]:
         """Figures and the greedy-play GIF of the run's policy (``Paths.policy``, the file
@@ -423,7 +431,12 @@ def run(args) -> int:
                 scores, finished, _ = player(params, record.config.seed + EVAL_SEED_OFFSET)
                 minutes = (time.perf_counter() - started) / 60
                 prefix = f"eval at step {done_steps:,} ({minutes:.1f} min)" + (f", seed {record.config.seed}" if population else "")
-                record.add_evaluation(done_steps, minutes, params, scores, finished, lambda m: say(f"{prefix}: {m}"))
+                row = record.add_evaluation(done_steps, minutes, params, scores, finished, lambda m: say(f"{prefix}: {m}"))
+                if record.polish_due(row):
+                    state = trainer.start_polish(state, k)
+                    record.polish_from = done_steps
+                    say(f"{prefix}: polish phase from here on: epsilon {config.polish_epsilon:g}, "
+                        f"time cost {config.polish_reward_step:g} per step")
                 if record.ema_evals is not None:  # the same games (same seed), played by the average
                     scores, finished, _ = player(_local_copy(agent(state.ema_params, k)), record.config.seed + EVAL_SEED_OFFSET)
                     record.add_ema_evaluation(done_steps, minutes, scores, finished, lambda m: say(f"{prefix}: {m}"))
@@ -446,7 +459,9 @@ def run(args) -> int:
         outputs = record.finish(trainer, _local_copy(agent(state.params, k)))
         print(f"{'seed ' + str(record.config.seed) + ': ' if population else ''}{record.episodes} episodes; "
               f"last 10 episodes: raw score {_recent(record.log.rows, 'score'):+.1f}, "
-              f"shaped return {_recent(record.log.rows, 'total_reward'):+.0f}")
+              f"shaped return {_recent(record.log.rows, 'total_reward'):+.0f}"
+              + (f"; polish phase from step {record.polish_from:,}" if record.polish_from is not None
+                 else "; the polish phase never began" if config.polish else ""))
         print("outputs:")
         for label, path in outputs:
             print(f"  {label:<52} {path}")
