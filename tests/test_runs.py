@@ -3,7 +3,8 @@
 the parameters kept beside the learner for evaluation only, which must follow its definition, leave
 the run it rides on unchanged bit for bit, be evaluated and saved beside the online parameters, and
 survive a kill and a resume. The runs share this module's two fixtures, a run without and a run
-with the average, because each tiny run is a minute of the suite on a 2-core CPU."""
+with the average (and an unreached ``--polish`` phase, held to the same), because each tiny run is a
+minute of the suite on a 2-core CPU."""
 
 import json
 import os
@@ -18,7 +19,10 @@ import pytest
 
 from tiny_runs import ROOT, TINY, call_main, read_csv as _csv, subprocess_env as _env, train as _train
 
-EMA = ["--ema-decay", "0.9"]
+# The EMA run also carries a polish phase (``--polish``) at a score no tiny run reaches: both riders
+# must leave the run as it is without them, bit for bit, and survive a kill and a resume.
+UNREACHED_POLISH = ["--polish", "true", "--polish-score", "21"]
+EMA = ["--ema-decay", "0.9", *UNREACHED_POLISH]
 
 
 @pytest.fixture(scope="module")
@@ -461,17 +465,21 @@ def test_analysis_notebook_runs_on_a_tiny_run(full_run, monkeypatch):
 
 
 def test_the_average_leaves_the_training_run_unchanged(full_run, ema_run):
+    """So does a polish phase that has not begun: the EMA run carries one, at a score it never reaches."""
     (plain, _), (ema, _) = full_run, ema_run
+    assert "the polish phase never began" in ema_run[1].stdout
     assert (ema / "metrics.csv").read_text() == (plain / "metrics.csv").read_text()
     assert _scores(ema / "eval.csv") == _scores(plain / "eval.csv")
     _assert_same_leaves(plain / "checkpoints" / "params.npz", ema / "checkpoints" / "params.npz")
     assert not (plain / "checkpoints" / "ema.npz").exists() and not (plain / "eval_ema.csv").exists()
     with np.load(plain / "checkpoints" / "latest.npz") as a, np.load(ema / "checkpoints" / "latest.npz") as b:
-        # no average, no extra state; with one, one more leaf per parameter, which a resume restores
+        # no average, no extra state; with one, one more leaf per parameter, which a resume restores;
+        # with --polish, one flag, not yet set
         averaged = [k for k in b.files if k.startswith(".ema_params")]
-        assert not [k for k in a.files if k.startswith(".ema_params")]
-        assert sorted(set(b.files) - set(averaged)) == sorted(a.files)
+        assert not [k for k in a.files if k.startswith(".ema_params")] and ".polishing" not in a.files
+        assert sorted(set(b.files) - set(averaged) - {".polishing"}) == sorted(a.files)
         assert len(averaged) == len([k for k in a.files if k.startswith(".params")])
+        assert not bool(b[".polishing"])
 
 
 def test_the_average_is_evaluated_and_saved_beside_the_parameters(ema_run):
