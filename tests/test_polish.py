@@ -94,3 +94,16 @@ def test_the_first_evaluation_at_the_score_begins_the_phase_once_and_a_resume_re
     assert resumed.polish_from == 200 and not resumed.polish_due(row)
     plain = RunRecord(Paths.of(tmp_path / "x"), Config(), False, None)
     assert not plain.polish_due(row)  # without --polish, never
+
+
+def test_a_population_begins_the_phase_agent_by_agent():
+    """``--seeds`` (a vmapped population): ``start_polish(state, k)`` sets agent k's flag and epsilon
+    alone, and leaves both leaves placed as a chunk returns them."""
+    trainer = make_train(Config(**TINY, polish=True, polish_epsilon=0.25), agents=2)
+    state = trainer.init(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
+    polished = trainer.start_polish(state, 1)
+    np.testing.assert_array_equal(np.asarray(polished.polishing), [False, True])
+    np.testing.assert_array_equal(np.asarray(polished.epsilon), np.float32([1.0, 0.25]))
+    assert polished.polishing.sharding == state.polishing.sharding and polished.epsilon.sharding == state.epsilon.sharding
+    both = trainer.start_polish(polished, 0)
+    np.testing.assert_array_equal(np.asarray(both.polishing), [True, True])
