@@ -8,13 +8,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train.config import Config
+import dataclasses
+
+from tiny_runs import TINY as TINY_FLAGS
+from train.config import Config, from_args
 from train.loop import learner_reward, make_train
 from train.rundir import Paths
-from train.run import RunRecord
+from train.run import RunRecord, parse_args
 
-TINY = dict(num_envs=2, chunk_steps=64, buffer_size=2000, learning_starts=128, probe_states=4, batch_size=8,
-            train_every=1, max_num_frames_per_episode=500, target_update_every=20, epsilon_decay_steps=100)
+# The tiny runs' settings, with epsilon's decay shortened to 100 agent steps so that one chunk sees all of it.
+TINY = dataclasses.replace(from_args(parse_args(TINY_FLAGS)), epsilon_decay_steps=100)
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -44,7 +47,7 @@ def test_a_begun_polish_phase_acts_with_its_epsilon_and_stores_its_time_cost():
     acts with the polish epsilon (0.5 here, far from the schedule's) and stores the env's reward plus
     the polish time cost; the first stored the env's reward alone. The flag is state, so a checkpoint
     carries it."""
-    config = Config(**TINY, polish=True, polish_epsilon=0.5, polish_reward_step=-0.25)
+    config = dataclasses.replace(TINY, polish=True, polish_epsilon=0.5, polish_reward_step=-0.25)
     trainer = make_train(config)
     state = trainer.init(jax.random.PRNGKey(0))
     assert not bool(state.polishing)
@@ -61,13 +64,13 @@ def test_a_begun_polish_phase_acts_with_its_epsilon_and_stores_its_time_cost():
     np.testing.assert_array_equal(np.isin(rewards[:64], np.float32([0.0, 75.0 * scale, -75.0 * scale])), True)
     polished = np.float32([-0.25 * scale, (75.0 - 0.25) * scale, (-75.0 - 0.25) * scale])
     np.testing.assert_array_equal(np.isin(rewards[64:128], polished), True)
-    # Exploring half the time: the actions taken are not the greedy ones on a large share of steps.
+    # A sanity check beside the epsilon above, which is what shows the exploration: every action is taken.
     actions = np.asarray(state.buffer.actions[64:128])
     assert len(np.unique(actions)) == trainer.env.num_actions
 
 
 def test_start_polish_needs_the_flag():
-    trainer = make_train(Config(**TINY))
+    trainer = make_train(TINY)
     state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     assert state.polishing is None  # no flag, no extra state: the checkpoint a run always had
     with pytest.raises(ValueError, match="the polish phase needs --polish"):
@@ -99,7 +102,7 @@ def test_the_first_evaluation_at_the_score_begins_the_phase_once_and_a_resume_re
 def test_a_population_begins_the_phase_agent_by_agent():
     """``--seeds`` (a vmapped population): ``start_polish(state, k)`` sets agent k's flag and epsilon
     alone, and leaves both leaves placed as a chunk returns them."""
-    trainer = make_train(Config(**TINY, polish=True, polish_epsilon=0.25), agents=2)
+    trainer = make_train(dataclasses.replace(TINY, polish=True, polish_epsilon=0.25), agents=2)
     state = trainer.init(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
     polished = trainer.start_polish(state, 1)
     np.testing.assert_array_equal(np.asarray(polished.polishing), [False, True])

@@ -65,6 +65,14 @@ class Config:
     reward_aligned: float = _f(0.0, "shaped reward per step with the paddle aligned to the approaching ball (paper: +15)")
     reward_hit: float = _f(0.0, "shaped reward per paddle hit (paper: +30)")
     reward_step: float = _f(0.0, "reward added to every agent step the learner stores, before --reward-scale: a negative value is a time cost, which makes a rally that never ends worth less than a won point (0 = none)")
+    bonus_fade_start: int = _f(0, "agent step at which the aligned and hit bonuses start to fall linearly to 0 (points and concessions keep their weight)")
+    bonus_fade_end: int = _f(0, "agent step from which the aligned and hit bonuses are 0; 0 = the bonuses keep their weight all run")
+    # Exploration
+    epsilon_schedule: str = _f("linear", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
+    epsilon_start: float = _f(1.0, "initial epsilon")
+    epsilon_min: float = _f(0.01, "final epsilon")
+    epsilon_decay: float = _f(0.98, "per-episode multiplicative decay ('episode' schedule)")
+    epsilon_decay_steps: int = _f(100_000, "agent steps of the linear decay ('linear' schedule)")
     # Polish: once the agent plays well, it explores less and pays for time. The greedy policy of a
     # run that reached +18 loops on points whose action gap is ~0.01 (benchmarks/README.md, "Where
     # greedy games loop"); near-greedy play with a time cost from the start helped one seed and kept
@@ -74,14 +82,6 @@ class Config:
     polish_score: float = _f(18.0, "greedy evaluation mean score that starts the polish phase (--polish)")
     polish_epsilon: float = _f(0.001, "epsilon during the polish phase (--polish)")
     polish_reward_step: float = _f(-0.2, "reward added to every stored agent step during the polish phase, before --reward-scale, in place of --reward-step (--polish)")
-    bonus_fade_start: int = _f(0, "agent step at which the aligned and hit bonuses start to fall linearly to 0 (points and concessions keep their weight)")
-    bonus_fade_end: int = _f(0, "agent step from which the aligned and hit bonuses are 0; 0 = the bonuses keep their weight all run")
-    # Exploration
-    epsilon_schedule: str = _f("linear", "'episode': eps <- max(eps*decay, eps_min) per finished episode; 'linear': linear in agent steps", choices=("episode", "linear"))
-    epsilon_start: float = _f(1.0, "initial epsilon")
-    epsilon_min: float = _f(0.01, "final epsilon")
-    epsilon_decay: float = _f(0.98, "per-episode multiplicative decay ('episode' schedule)")
-    epsilon_decay_steps: int = _f(100_000, "agent steps of the linear decay ('linear' schedule)")
     # Records
     eval_every: int = _f(50_000, "agent steps between greedy evaluations (eval.csv); 0 = none")
     eval_episodes: int = _f(10, "greedy episodes per evaluation, played in parallel on jaxpong")
