@@ -3,12 +3,12 @@
 the run without the flag, bit for bit (``test_runs``' EMA run carries an unreached polish score and
 is compared with the plain run there); after it, every step must act and store what the flags say."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import dataclasses
 
 from tiny_runs import TINY as TINY_FLAGS
 from train.config import Config, from_args
